@@ -1,0 +1,468 @@
+"""Wrinkle shape functions and patch statistics (paper §4.3–4.4; SPEC §4.3–4.6).
+
+Per scale: center-lines and boundaries by walking along ±v_s (§4.3), cross-sections traced
+from every pixel between the first center-line and boundary pixels it reaches, sampled on
+Θ_s, and averaged per template patch and direction bin (Eq. 2, §4.4). The lookup
+`θ^P_s(d, r)` interpolates the eight direction bins in polar coordinates (Fig. 9 left) and is
+blended over the extended dual graph of the template (Fig. 9 right) by the caller.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path
+from typing import Callable
+
+import numba
+import numpy as np
+
+from app.engine import conventions as cv
+from app.engine.detail import iter_detail_maps
+from stats_library.statistics import WrinkleStatistics, profile_extent
+
+ProgressCallback = Callable[[float, str], None]
+"""`progress(fraction, message)`; raise from it (e.g. `Cancelled`) to stop the work."""
+
+_DROW = cv.NEIGHBOUR_DROW
+_DCOL = cv.NEIGHBOUR_DCOL
+
+
+@numba.njit(cache=True, inline="always")
+def _neighbour_bin(dx, dy):
+    """Direction bin (8-neighbour step) nearest the map direction (dx, dy)."""
+    k = int(np.floor(np.arctan2(dy, dx) / (np.pi / 4.0) + 0.5))
+    return k % 8
+
+
+@numba.njit(cache=True, parallel=True)
+def _step_kernel(v, mask, sign, drow, dcol, out):
+    h, w = mask.shape
+    for r in numba.prange(h):
+        for c in range(w):
+            k = _neighbour_bin(sign * v[r, c, 0], sign * v[r, c, 1])
+            rr = np.int64(r) + drow[k]
+            cc = c + dcol[k]
+            if rr < 0 or rr >= h or cc < 0 or cc >= w or not mask[rr, cc]:
+                out[r * w + c] = -1
+            else:
+                out[r * w + c] = rr * w + cc
+
+
+def walk_steps(v: np.ndarray, mask: np.ndarray, sign: float) -> np.ndarray:
+    """Flat index of the 8-neighbour each pixel steps to along sign·v (−1: leaves the mask)."""
+    out = np.empty(mask.size, dtype=np.int32)
+    _step_kernel(np.ascontiguousarray(v, dtype=np.float32), np.ascontiguousarray(mask, dtype=np.bool_),
+                 float(sign), _DROW, _DCOL, out)
+    return out
+
+
+_WALK_GROUP = 8
+"""Walks advanced in lock-step per thread: their memory loads overlap (≈ 3× faster)."""
+
+
+@numba.njit(cache=True, parallel=True)
+def _mark_kernel(packed, steps, max_steps, eps, marked):
+    """From every pixel p0 with Θ > ε, walk the steps until Θ < ε or v·v(p0) < ε; mark the stop.
+
+    `packed[p] = (Θ, v_x, v_y)` keeps one step's reads in one cache line.
+    """
+    n = packed.shape[0]
+    groups = (n + _WALK_GROUP - 1) // _WALK_GROUP
+    for g in numba.prange(groups):
+        at = np.empty(_WALK_GROUP, dtype=np.int64)
+        vx0 = np.empty(_WALK_GROUP, dtype=np.float32)
+        vy0 = np.empty(_WALK_GROUP, dtype=np.float32)
+        alive = np.zeros(_WALK_GROUP, dtype=np.bool_)
+        active = 0
+        for j in range(_WALK_GROUP):
+            p0 = g * _WALK_GROUP + j
+            if p0 < n and packed[p0, 0] > eps:
+                at[j] = p0
+                vx0[j] = packed[p0, 1]
+                vy0[j] = packed[p0, 2]
+                alive[j] = True
+                active += 1
+        taken = 0
+        while active > 0 and taken < max_steps:
+            taken += 1
+            for j in range(_WALK_GROUP):
+                if not alive[j]:
+                    continue
+                p = steps[at[j]]
+                if p < 0:
+                    alive[j] = False
+                    active -= 1
+                elif packed[p, 0] < eps or packed[p, 1] * vx0[j] + packed[p, 2] * vy0[j] < eps:
+                    marked[p] = True
+                    alive[j] = False
+                    active -= 1
+                else:
+                    at[j] = p
+
+
+def centerlines_and_boundaries(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, max_steps: int,
+                               eps: float = cv.EPSILON, steps: tuple[np.ndarray, np.ndarray] | None = None
+                               ) -> tuple[np.ndarray, np.ndarray]:
+    """§4.3: boolean maps of center-line (walk along v) and boundary (along −v) pixels.
+
+    From every pixel `x0` with Θ > ε the walk steps to the 8-neighbour nearest ±v of the
+    current pixel until Θ < ε or `v·v(x0) < ε` (at most `max_steps` steps, never leaving the
+    mask) and marks the pixel where it stops.
+    """
+    plus, minus = steps if steps is not None else (walk_steps(v, mask, 1.0), walk_steps(v, mask, -1.0))
+    packed = np.empty((theta.size, 3), dtype=np.float32)
+    packed[:, 0] = np.where(np.ravel(mask), np.ravel(theta), 0.0)
+    packed[:, 1:] = np.reshape(v, (-1, 2))
+    centre = np.zeros(theta.size, dtype=np.bool_)
+    boundary = np.zeros(theta.size, dtype=np.bool_)
+    _mark_kernel(packed, plus, int(max_steps), float(eps), centre)
+    _mark_kernel(packed, minus, int(max_steps), float(eps), boundary)
+    return centre.reshape(theta.shape), boundary.reshape(theta.shape)
+
+
+@numba.njit(cache=True)
+def _first_marked_kernel(steps, marked, target, dist):
+    """For every pixel, the first marked pixel on its walk (itself included) and the steps to it.
+
+    The walk is deterministic, so a pixel's answer is its successor's plus one step: each
+    chain is followed once and unwound (pixels on a loop without marks get −1).
+    """
+    n = steps.shape[0]
+    state = np.zeros(n, dtype=np.int8)
+    stack = np.empty(n, dtype=np.int32)
+    for start in range(n):
+        if state[start] == 2:
+            continue
+        top = 0
+        p = start
+        while True:
+            if state[p] == 2:
+                t, d = target[p], dist[p]
+                break
+            if state[p] == 1:
+                t, d = -1, 0
+                break
+            if marked[p]:
+                state[p] = 2
+                target[p] = p
+                dist[p] = 0
+                t, d = p, 0
+                break
+            state[p] = 1
+            stack[top] = p
+            top += 1
+            q = steps[p]
+            if q < 0:
+                t, d = -1, 0
+                break
+            p = q
+        while top > 0:
+            top -= 1
+            p = stack[top]
+            state[p] = 2
+            if t >= 0:
+                d += 1
+            target[p] = t
+            dist[p] = d
+
+
+def first_marked(steps: np.ndarray, marked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`(target, dist)`: first marked pixel along each pixel's walk (−1: none) and its step count."""
+    target = np.empty(steps.shape[0], dtype=np.int32)
+    dist = np.empty(steps.shape[0], dtype=np.int32)
+    _first_marked_kernel(steps, np.ascontiguousarray(marked, dtype=np.bool_).ravel(), target, dist)
+    return target, dist
+
+
+@numba.njit(cache=True)
+def _bilinear(img, w, row, col):
+    """Bilinear sample of a flat (h·w) image at continuous (row, col), clamped to the image."""
+    h = img.shape[0] // w
+    row = min(max(row, 0.0), h - 1.0)
+    col = min(max(col, 0.0), w - 1.0)
+    r0 = min(int(row), max(h - 2, 0))
+    c0 = min(int(col), max(w - 2, 0))
+    fr = row - r0
+    fc = col - c0
+    r1 = min(r0 + 1, h - 1)
+    c1 = min(c0 + 1, w - 1)
+    top = img[r0 * w + c0] * (1.0 - fc) + img[r0 * w + c1] * fc
+    bottom = img[r1 * w + c0] * (1.0 - fc) + img[r1 * w + c1] * fc
+    return top * (1.0 - fr) + bottom * fr
+
+
+@numba.njit(cache=True)
+def _group_lines(theta, mask, to_centre, centre_dist, to_boundary, boundary_dist, cells, max_steps, eps):
+    """Pixels grouped by their line's center-line pixel x0: (order, offsets) of a counting sort."""
+    n = theta.shape[0]
+    count = np.zeros(n + 1, dtype=np.int64)
+    for p in range(n):
+        if not mask[p] or theta[p] <= eps:
+            continue
+        x0 = to_centre[p]
+        x1 = to_boundary[p]
+        if x0 < 0 or x1 < 0 or centre_dist[p] > max_steps or boundary_dist[p] > max_steps or cells[x0] < 0:
+            continue
+        count[x0 + 1] += 1
+    offsets = np.cumsum(count)
+    fill = offsets[:-1].copy()
+    order = np.empty(offsets[-1], dtype=np.int64)
+    for p in range(n):
+        if not mask[p] or theta[p] <= eps:
+            continue
+        x0 = to_centre[p]
+        x1 = to_boundary[p]
+        if x0 < 0 or x1 < 0 or centre_dist[p] > max_steps or boundary_dist[p] > max_steps or cells[x0] < 0:
+            continue
+        order[fill[x0]] = x1
+        fill[x0] += 1
+    return order, offsets
+
+
+_N_CHUNKS = 16
+
+
+@numba.njit(cache=True, parallel=True)
+def _accumulate_kernel(theta, w, order, offsets, cells, n_cells, max_len):
+    """Sample each distinct line (x0, x1) once and add it, weighted by its pixel count."""
+    n = theta.shape[0]
+    sums = np.zeros((_N_CHUNKS, n_cells, 8, max_len + 1), dtype=np.float64)
+    counts = np.zeros((_N_CHUNKS, n_cells, 8), dtype=np.int64)
+    per_chunk = (n + _N_CHUNKS - 1) // _N_CHUNKS
+    for chunk in numba.prange(_N_CHUNKS):
+        for x0 in range(chunk * per_chunk, min(n, (chunk + 1) * per_chunk)):
+            a, b = offsets[x0], offsets[x0 + 1]
+            if a == b:
+                continue
+            ends = np.sort(order[a:b])
+            cell = cells[x0]
+            r0 = x0 // w
+            c0 = x0 - r0 * w
+            i = 0
+            while i < ends.shape[0]:
+                x1 = ends[i]
+                j = i
+                while j < ends.shape[0] and ends[j] == x1:
+                    j += 1
+                multiplicity = j - i
+                i = j
+                r1 = x1 // w
+                c1 = x1 - r1 * w
+                dx = np.float64(c1 - c0)
+                dy = np.float64(r0 - r1)
+                length = np.sqrt(dx * dx + dy * dy)
+                if length <= 0.0 or length > max_len:
+                    continue
+                dx /= length
+                dy /= length
+                k = _neighbour_bin(dx, dy)
+                for t in range(int(np.floor(length)) + 1):
+                    sums[chunk, cell, k, t] += multiplicity * _bilinear(theta, w, r0 - t * dy, c0 + t * dx)
+                counts[chunk, cell, k] += multiplicity
+    return sums.sum(axis=0), counts.sum(axis=0)
+
+
+def trace_cross_sections(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, centre: np.ndarray,
+                         boundary: np.ndarray, cells: np.ndarray, n_cells: int, max_len: int,
+                         eps: float = cv.EPSILON, steps: tuple[np.ndarray, np.ndarray] | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """§4.3–4.4 for one scale: `(sum (cells, 8, R+1), lines (cells, 8))` of traced profiles.
+
+    From every pixel with Θ > ε, the first center-line pixel `x0` along v and the first
+    boundary pixel `x1` along −v are found (walks of at most `max_len` steps, the pixel
+    itself included); lines longer than `max_len` are skipped. `Θ` is sampled bilinearly at
+    `x0 + t·d`, `t = 0…⌊|x1−x0|⌋`, `d` is snapped to its direction bin and the samples are
+    added to the cell of `x0` (`cells[x0] < 0`: no cell, the line is dropped). Past its own
+    end a line adds zero. Pixels sharing a line are counted, and the line sampled once.
+    """
+    h, w = theta.shape
+    flat_mask = np.ascontiguousarray(mask, dtype=np.bool_).ravel()
+    flat_theta = np.ascontiguousarray(theta, dtype=np.float32).ravel()
+    plus, minus = steps if steps is not None else (walk_steps(v, mask, 1.0), walk_steps(v, mask, -1.0))
+    to_centre, centre_dist = first_marked(plus, centre)
+    to_boundary, boundary_dist = first_marked(minus, boundary)
+    flat_cells = np.ascontiguousarray(cells, dtype=np.int32).ravel()
+    order, offsets = _group_lines(flat_theta, flat_mask, to_centre, centre_dist, to_boundary, boundary_dist,
+                                  flat_cells, int(max_len), float(eps))
+    return _accumulate_kernel(flat_theta, w, order, offsets, flat_cells, int(n_cells), int(max_len))
+
+
+@dataclasses.dataclass(frozen=True)
+class ExtractionParams:
+    """Parameters of §4 (defaults from paper §6.1), lengths in pixels at N = 1024."""
+
+    sigmas_at_1024: tuple[float, ...] = cv.SIGMAS_AT_1024
+    epsilon: float = cv.EPSILON
+    max_length_at_1024: float = cv.MAX_LENGTH_AT_1024
+
+    def sigmas_px(self, size: int) -> np.ndarray:
+        return cv.sigmas_px(size, self.sigmas_at_1024)
+
+    def max_length_px(self, size: int) -> int:
+        return int(round(cv.scale_px(self.max_length_at_1024, size)))
+
+    def to_dict(self) -> dict:
+        return {"sigmas_at_1024": list(self.sigmas_at_1024), "epsilon": self.epsilon,
+                "max_length_at_1024": self.max_length_at_1024}
+
+
+def patch_statistics(normals: np.ndarray, mask: np.ndarray, cells: np.ndarray, cell_regions: list[str],
+                     template_id: str, template_sha256: str, params: ExtractionParams = ExtractionParams(),
+                     progress: ProgressCallback | None = None, source: dict | None = None,
+                     description: str = "", extra_params: dict | None = None) -> WrinkleStatistics:
+    """§4 end to end on a tangent-space normal map: the patch statistics of an example face.
+
+    `cells[i, j]` is the template cell of each pixel (−1 outside or masked: no statistics).
+    """
+    size = normals.shape[0]
+    sigmas = params.sigmas_px(size)
+    max_len = params.max_length_px(size)
+    n_cells = len(cell_regions)
+    m = len(sigmas)
+    theta = np.zeros((m, n_cells, 8, max_len + 1), dtype=np.float32)
+    lines = np.zeros((m, n_cells, 8), dtype=np.int32)
+    if progress:
+        progress(0.0, "smoothing normals")
+    for s, (v, th) in enumerate(iter_detail_maps(normals, mask, sigmas)):
+        if progress:
+            progress((s + 0.3) / m, f"scale {s + 1}/{m}: center-lines and boundaries")
+        steps = (walk_steps(v, mask, 1.0), walk_steps(v, mask, -1.0))
+        centre, boundary = centerlines_and_boundaries(th, v, mask, max_len, params.epsilon, steps)
+        if progress:
+            progress((s + 0.6) / m, f"scale {s + 1}/{m}: tracing cross-sections")
+        sums, counts = trace_cross_sections(th, v, mask, centre, boundary, cells, n_cells, max_len,
+                                            params.epsilon, steps)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            theta[s] = np.where(counts[..., None] > 0, sums / np.maximum(counts[..., None], 1), 0.0)
+        lines[s] = counts
+    if progress:
+        progress(1.0, "done")
+    all_params = dict(params.to_dict(), size=size)
+    all_params.update(extra_params or {})
+    return WrinkleStatistics(
+        theta=theta, lines=lines, extent=profile_extent(theta), sigmas_px=sigmas, resolution=size,
+        template_id=template_id, template_sha256=template_sha256, cell_regions=cell_regions,
+        params=all_params, source=source or {}, description=description,
+        provenance={"op": "extract", "source": (source or {}).get("file", "")},
+    )
+
+
+def file_source(path: str | Path) -> dict:
+    """`{"file", "sha256"}` of an example file, for an entry's `source`."""
+    path = Path(path)
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {"file": path.name, "sha256": digest.hexdigest()}
+
+
+def filled_profiles(theta: np.ndarray, lines: np.ndarray) -> np.ndarray:
+    """Profiles with empty direction bins filled from their nearest non-empty neighbours.
+
+    A bin without traced lines is missing data, not a flat profile: it is interpolated in
+    angle between the nearest non-empty bins on either side (a cell with a single non-empty
+    bin takes it everywhere). Cells with no lines at a scale stay zero; the dual-graph
+    lookup drops them.
+    """
+    theta = np.asarray(theta, dtype=np.float32)
+    out = theta.copy()
+    m, n_cells = lines.shape[:2]
+    for s in range(m):
+        for c in range(n_cells):
+            have = np.nonzero(lines[s, c] > 0)[0]
+            if have.size == 0 or have.size == 8:
+                continue
+            for k in set(range(8)) - set(have.tolist()):
+                after = have[(have - k) % 8 == ((have - k) % 8).min()][0]
+                before = have[(k - have) % 8 == ((k - have) % 8).min()][0]
+                da, db = (after - k) % 8, (k - before) % 8
+                out[s, c, k] = (theta[s, c, before] * da + theta[s, c, after] * db) / (da + db)
+    return out
+
+
+def valid_cells(lines: np.ndarray, masked: np.ndarray) -> np.ndarray:
+    """`(m, cells)` bool: cells that carry statistics at each scale (not masked, some lines)."""
+    return (lines.sum(axis=2) > 0) & ~np.asarray(masked, dtype=bool)[None, :]
+
+
+@numba.njit(cache=True)
+def profile_value(profiles, s, cell, dx, dy, r, extent):
+    """θ^P_s(d, r) of one cell: polar interpolation between direction bins, linear in r."""
+    if r < 0.0 or r > extent:
+        return 0.0
+    radius = profiles.shape[3] - 1
+    if r >= radius:
+        return 0.0
+    a = np.arctan2(dy, dx) / (np.pi / 4.0)
+    if a < 0.0:
+        a += 8.0
+    k0 = int(np.floor(a)) % 8
+    k1 = (k0 + 1) % 8
+    fa = a - np.floor(a)
+    i0 = int(np.floor(r))
+    fr = r - i0
+    v0 = profiles[s, cell, k0, i0] * (1.0 - fr) + profiles[s, cell, k0, i0 + 1] * fr
+    v1 = profiles[s, cell, k1, i0] * (1.0 - fr) + profiles[s, cell, k1, i0 + 1] * fr
+    return v0 * (1.0 - fa) + v1 * fa
+
+
+@numba.njit(cache=True)
+def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, extent):
+    """θ^{P(y)}_s(d, r): the cells' lookups blended by dual-graph weights, invalid cells dropped."""
+    total = 0.0
+    norm = 0.0
+    for j in range(cell_ids.shape[0]):
+        c = cell_ids[j]
+        wj = weights[j]
+        if c < 0 or wj <= 0.0 or not valid[s, c]:
+            continue
+        total += wj * profile_value(profiles, s, c, dx, dy, r, extent)
+        norm += wj
+    if norm <= 0.0:
+        return 0.0
+    return total / norm
+
+
+@numba.njit(cache=True, parallel=True)
+def _lookup_map_kernel(profiles, valid, s, cell_ids, weights, dirs, radii, extent, out):
+    h, w = radii.shape
+    for i in numba.prange(h):
+        for j in range(w):
+            out[i, j] = blended_profile_value(profiles, valid, s, cell_ids[i, j], weights[i, j],
+                                              dirs[i, j, 0], dirs[i, j, 1], radii[i, j], extent)
+
+
+def lookup_map(stats: WrinkleStatistics, s: int, cell_ids: np.ndarray, weights: np.ndarray,
+               directions: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """θ^{P(y)}_s(d(y), r(y)) for every pixel of a map (radii in pixels of the statistics)."""
+    profiles = filled_profiles(stats.theta, stats.lines)
+    valid = valid_cells(stats.lines, stats.masked_cells)
+    out = np.zeros(radii.shape, dtype=np.float64)
+    _lookup_map_kernel(profiles, valid, int(s), np.ascontiguousarray(cell_ids), np.ascontiguousarray(weights),
+                       np.ascontiguousarray(directions, dtype=np.float64), np.ascontiguousarray(radii, dtype=np.float64),
+                       float(stats.extent[s]), out)
+    return out
+
+
+def extraction_cells(placement, size: int) -> np.ndarray:
+    """Template cell of each pixel for extraction: −1 outside the template and in masked cells."""
+    from app.engine.template import cell_index_map
+
+    cells = cell_index_map(placement, size)
+    masked = np.asarray(placement.template.masked, dtype=bool).ravel()
+    cells[(cells >= 0) & masked[np.maximum(cells, 0)]] = -1
+    return cells
+
+
+def extract_statistics(normals: np.ndarray, mask: np.ndarray, placement, params: ExtractionParams = ExtractionParams(),
+                       progress: ProgressCallback | None = None, source: dict | None = None,
+                       description: str = "", extra_params: dict | None = None) -> WrinkleStatistics:
+    """Statistics of an example face whose template placement is given (§4.1–4.4)."""
+    size = normals.shape[0]
+    template = placement.template
+    stats = patch_statistics(normals, mask, extraction_cells(placement, size), template.cell_regions(),
+                             template.id, template.sha256, params, progress, source, description, extra_params)
+    stats.params["placement"] = [[float(u), float(v)] for u, v in np.asarray(placement.vertices).reshape(-1, 2)]
+    return stats

@@ -1,0 +1,444 @@
+"""The default statistics store: one embedded HDF5 file that holds many entries (SPEC §5).
+
+Layout: root attributes `format="wrinkle-stats"`, `version=1`; one group per entry,
+`/entries/<name>/`, with the datasets `theta`, `lines`, `extent`, `sigmas_px` and
+`cell_regions` (variable-length UTF-8 strings), chunked and gzip-compressed, and the
+metadata as attributes (dict fields as JSON strings), so an entry describes itself without
+the template file. No pickle.
+
+HDF5 is not crash-safe when changed in place, so every write is copy-on-write: under an
+exclusive lock on the sibling file `<path>.lock`, the library is copied into a new file
+beside it (raw chunk copies), the change is applied, the new file is fsynced and renamed
+over the old one. Readers open the file read-only and need no lock: thanks to the rename
+they always see one complete version.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import re
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import h5py
+import numpy as np
+
+from app.engine.atomic import atomic_path
+from stats_library.errors import EntryExistsError, EntryNotFoundError, StoreError
+from stats_library.statistics import MASKED_REGION, StatisticsError, WrinkleStatistics
+
+FORMAT = "wrinkle-stats"
+VERSION = 1
+ENTRIES = "entries"
+
+_NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+\-]{0,127}")
+_JSON_ATTRS = ("params", "source", "provenance")
+_UMASK = os.umask(0o022)  # read once (the only way), so new libraries get the usual mode
+os.umask(_UMASK)
+
+
+def check_entry_name(name: object) -> str:
+    """Return `name` if it can name an entry (and sit in a `STORE#NAME` URI), else raise."""
+    if not isinstance(name, str) or not name:
+        raise StoreError(f"entry name {name!r} is empty or not a string")
+    if "/" in name or "#" in name:
+        raise StoreError(f"entry name {name!r} must not contain '/' or '#'")
+    if not _NAME_RE.fullmatch(name):
+        raise StoreError(
+            f"entry name {name!r} is not allowed: use up to 128 letters, digits, '_', '-', '.' "
+            "or '+', starting with a letter, digit or '_'"
+        )
+    return name
+
+
+class HDF5Store:
+    """A statistics library in one HDF5 file; see the module docstring for layout and safety."""
+
+    scheme = "h5"
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.lock_path = self.path.with_name(self.path.name + ".lock")
+
+    def __repr__(self) -> str:
+        return f"HDF5Store({str(self.path)!r})"
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and name in self.list()
+
+    @property
+    def uri(self) -> str:
+        return f"{self.scheme}:{self.path}"
+
+    # ---- reading ---------------------------------------------------------------------
+
+    def list(self) -> list[str]:
+        """Entry names, sorted. A library file that does not exist yet is an empty library."""
+        if not self.path.exists():
+            return []
+        with self._open() as f:
+            entries = f.get(ENTRIES)
+            return sorted(entries.keys()) if entries is not None else []
+
+    def get(self, name: str) -> WrinkleStatistics:
+        """Read entry `name` completely, checking every dataset's presence and shape."""
+        name = self._name(name)
+        with self._open() as f:
+            group = self._entry(f, name)
+            where = self._where(name)
+            datasets = _checked_datasets(group, where)
+            meta = _read_metadata(group, where)
+            arrays = {key: _read(ds, key, where) for key, ds in datasets.items()}
+            regions = [str(r) for r in _read(datasets["cell_regions"].asstr(), "cell_regions", where)]
+        try:
+            return WrinkleStatistics(
+                theta=arrays["theta"],
+                lines=arrays["lines"],
+                extent=arrays["extent"],
+                sigmas_px=arrays["sigmas_px"],
+                cell_regions=regions,
+                **meta,
+            )
+        except StatisticsError as exc:
+            raise StoreError(f"{where}: {exc}") from None
+
+    def describe(self, name: str) -> dict[str, Any]:
+        """Metadata of entry `name` (as `WrinkleStatistics.metadata()`, plus `name`, `store` and
+        the region labels) without reading `theta` or `lines`."""
+        name = self._name(name)
+        with self._open() as f:
+            group = self._entry(f, name)
+            where = self._where(name)
+            datasets = _checked_datasets(group, where)
+            meta = _read_metadata(group, where)
+            theta_shape = datasets["theta"].shape
+            extent = _read(datasets["extent"], "extent", where)
+            sigmas = _read(datasets["sigmas_px"], "sigmas_px", where)
+            regions = _read(datasets["cell_regions"].asstr(), "cell_regions", where)
+        return {
+            "name": name,
+            "store": self.uri,
+            **meta,
+            "sigmas_px": [float(s) for s in np.ravel(sigmas)],
+            "extent": [float(e) for e in np.ravel(extent)],
+            "n_scales": int(theta_shape[0]),
+            "n_cells": int(theta_shape[1]),
+            "max_radius": int(theta_shape[3] - 1),
+            "regions": sorted({str(r) for r in regions} - {MASKED_REGION}),
+        }
+
+    # ---- writing ---------------------------------------------------------------------
+
+    def put(self, name: str, stats: WrinkleStatistics, overwrite: bool = False) -> None:
+        """Store `stats` as entry `name`, all or nothing; refuse to replace an entry unless
+        `overwrite` is true."""
+        name = self._name(name)
+        if not isinstance(stats, WrinkleStatistics):
+            raise TypeError(f"{self.path}: can only store WrinkleStatistics, not {type(stats).__name__}")
+        where = self._where(name)
+        try:
+            stats.validate()
+        except StatisticsError as exc:
+            raise StoreError(f"{where}: refusing to store an invalid entry: {exc}") from None
+        json_attrs = {key: _to_json(getattr(stats, key), key, where) for key in _JSON_ATTRS}
+
+        def check(src: h5py.File | None) -> None:
+            if not overwrite and src is not None and name in src.get(ENTRIES, {}):
+                raise EntryExistsError(f"{where} exists already; pass overwrite=True to replace it")
+
+        self._rewrite(check, skip=name, add=lambda entries: _write_entry(entries, name, stats, json_attrs))
+
+    def delete(self, name: str) -> None:
+        """Remove entry `name`, all or nothing; an absent entry is an error."""
+        name = self._name(name)
+
+        def check(src: h5py.File | None) -> None:
+            if src is None:
+                raise EntryNotFoundError(f"{self.path}: no entry '{name}' (the library file does not exist)")
+            self._entry(src, name)
+
+        self._rewrite(check, skip=name, add=None)
+
+    # ---- internals -------------------------------------------------------------------
+
+    def _name(self, name: object) -> str:
+        try:
+            return check_entry_name(name)
+        except StoreError as exc:
+            raise StoreError(f"{self.path}: {exc}") from None
+
+    def _where(self, name: str) -> str:
+        return f"{self.path}: entry '{name}'"
+
+    @contextlib.contextmanager
+    def _open(self) -> Iterator[h5py.File]:
+        """Open the library read-only and check its root; every failure names the file."""
+        if not self.path.exists():
+            raise StoreError(f"{self.path}: no such statistics library")
+        if self.path.is_dir():
+            raise StoreError(f"{self.path}: is a folder, not an HDF5 statistics library")
+        if not os.access(self.path, os.R_OK):
+            raise StoreError(f"{self.path}: cannot read the statistics library (permission denied)")
+        try:
+            f = h5py.File(self.path, "r", locking=False)
+        except OSError as exc:
+            reason = _reason(exc)
+            if "signature" in reason:
+                what = "not an HDF5 file"
+            elif "truncated" in reason:
+                what = "truncated HDF5 file (an interrupted copy?)"
+            else:
+                what = "unreadable HDF5 file"
+            raise StoreError(f"{self.path}: {what} ({reason})") from None
+        try:
+            _check_root(f, str(self.path))
+            yield f
+        finally:
+            f.close()
+
+    def _entry(self, f: h5py.File, name: str) -> h5py.Group:
+        entries = f.get(ENTRIES)
+        names = sorted(entries.keys()) if entries is not None else []
+        if name not in names:
+            raise EntryNotFoundError(f"{self.path}: no entry '{name}' ({_holds(names)})")
+        group = entries.get(name)
+        if not isinstance(group, h5py.Group):
+            raise StoreError(f"{self._where(name)} is not an HDF5 group")
+        return group
+
+    def _rewrite(
+        self,
+        check: Callable[[h5py.File | None], None],
+        skip: str,
+        add: Callable[[h5py.Group], None] | None,
+    ) -> None:
+        """Copy the library minus entry `skip` into a new file, call `add`, rename it over."""
+        folder = self.path.parent
+        if not folder.is_dir():
+            raise StoreError(f"{self.path}: folder {folder} does not exist")
+        with self._locked():
+            self._remove_stale_temps()
+            existed = self.path.exists()
+            try:
+                with atomic_path(self.path) as tmp:
+                    with contextlib.ExitStack() as stack:
+                        src = stack.enter_context(self._open()) if existed else None
+                        check(src)
+                        out = stack.enter_context(h5py.File(tmp, "w", locking=False))
+                        _copy_library(src, out, skip)
+                        if add is not None:
+                            add(out[ENTRIES])
+                        out.flush()
+                    mode = (self.path.stat().st_mode & 0o7777) if existed else (0o666 & ~_UMASK)
+                    os.chmod(tmp, mode)
+            except OSError as exc:
+                raise StoreError(
+                    f"{self.path}: could not write the library, left unchanged ({_reason(exc)})"
+                ) from exc
+
+    @contextlib.contextmanager
+    def _locked(self) -> Iterator[None]:
+        """Hold an exclusive lock on `<path>.lock` so writers from any process take turns."""
+        try:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as exc:
+            raise StoreError(f"{self.lock_path}: cannot open the lock file ({_reason(exc)})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)
+
+    def _remove_stale_temps(self) -> None:
+        """Delete temp files of writers that were killed mid-write (we hold the lock, so no
+        live writer owns one). Names follow `atomic_path`: `.<name>.XXXX.tmp<ext>`."""
+        prefix = f".{self.path.name}."
+        suffix = ".tmp" + "".join(self.path.suffixes[-1:])
+        folder = self.path.parent if str(self.path.parent) else Path(".")
+        for candidate in folder.iterdir():
+            if candidate.name.startswith(prefix) and candidate.name.endswith(suffix):
+                with contextlib.suppress(OSError):
+                    candidate.unlink()
+
+
+# ---- file format helpers ------------------------------------------------------------------
+
+
+def _check_root(f: h5py.File, label: str) -> None:
+    fmt = f.attrs.get("format")
+    if fmt is None:
+        raise StoreError(f"{label}: not a wrinkle-statistics library (HDF5 file without a 'format' attribute)")
+    fmt = _as_str(fmt)
+    if fmt != FORMAT:
+        raise StoreError(f"{label}: not a wrinkle-statistics library (format {fmt!r}, expected {FORMAT!r})")
+    version = _as_int(f.attrs.get("version"))
+    if version is None:
+        raise StoreError(f"{label}: library has no integer 'version' attribute")
+    if version > VERSION:
+        raise StoreError(
+            f"{label}: library version {version} is newer than this program reads ({VERSION}); "
+            "update Wrinkle Studio"
+        )
+    if version < 1:
+        raise StoreError(f"{label}: unknown library version {version}")
+    entries = f.get(ENTRIES)
+    if entries is not None and not isinstance(entries, h5py.Group):
+        raise StoreError(f"{label}: '/{ENTRIES}' is not an HDF5 group")
+
+
+def _checked_datasets(group: h5py.Group, where: str) -> dict[str, Any]:
+    """The entry's datasets after checking presence, kind and shape (nothing read yet)."""
+    found: dict[str, Any] = {}
+    for key in ("theta", "lines", "extent", "cell_regions", "sigmas_px"):
+        obj = group.get(key)
+        if obj is None and key == "sigmas_px" and key in group.attrs:
+            obj = np.asarray(group.attrs[key])
+        if obj is None:
+            raise StoreError(f"{where} has no dataset '{key}'")
+        if isinstance(obj, h5py.Group):
+            raise StoreError(f"{where}: '{key}' is a group, expected a dataset")
+        found[key] = obj
+
+    theta = found["theta"]
+    if theta.ndim != 4 or theta.shape[2] != 8 or theta.shape[3] < 2:
+        raise StoreError(f"{where}: dataset 'theta' has shape {theta.shape}, expected (scales, cells, 8, R+1)")
+    m, cells = theta.shape[:2]
+    expected = {"lines": (m, cells, 8), "extent": (m,), "sigmas_px": (m,), "cell_regions": (cells,)}
+    for key, shape in expected.items():
+        if tuple(found[key].shape) != shape:
+            raise StoreError(f"{where}: dataset '{key}' has shape {tuple(found[key].shape)}, expected {shape}")
+    kinds = {"theta": "f", "lines": "iu", "extent": "f", "sigmas_px": "fiu"}
+    for key, allowed in kinds.items():
+        if found[key].dtype.kind not in allowed:
+            raise StoreError(f"{where}: dataset '{key}' has type {found[key].dtype}, expected numbers")
+    if h5py.check_string_dtype(found["cell_regions"].dtype) is None:
+        raise StoreError(f"{where}: dataset 'cell_regions' has type {found['cell_regions'].dtype}, expected strings")
+    return found
+
+
+def _read(source: Any, key: str, where: str) -> np.ndarray:
+    try:
+        return np.asarray(source[()])
+    except (OSError, ValueError) as exc:
+        raise StoreError(f"{where}: dataset '{key}' cannot be read ({_reason(exc)})") from None
+
+
+def _read_metadata(group: h5py.Group, where: str) -> dict[str, Any]:
+    attrs = group.attrs
+    resolution = _as_int(attrs.get("resolution"))
+    if resolution is None:
+        raise StoreError(f"{where} has no integer attribute 'resolution'")
+    meta: dict[str, Any] = {"resolution": resolution}
+    for key, required in (("template_id", True), ("template_sha256", True), ("description", False), ("created", False)):
+        if key not in attrs:
+            if required:
+                raise StoreError(f"{where} has no attribute '{key}'")
+            meta[key] = ""
+            continue
+        meta[key] = _as_str(attrs[key])
+    for key in _JSON_ATTRS:
+        text = _as_str(attrs[key]) if key in attrs else "{}"
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise StoreError(f"{where}: attribute '{key}' is not valid JSON ({exc})") from None
+        if not isinstance(value, dict):
+            raise StoreError(f"{where}: attribute '{key}' is not a JSON object")
+        meta[key] = value
+    return meta
+
+
+def _copy_library(src: h5py.File | None, out: h5py.File, skip: str) -> None:
+    """Copy root attributes, other top-level objects and every entry but `skip` (raw chunks)."""
+    if src is not None:
+        for key, value in src.attrs.items():
+            out.attrs[key] = value
+        for key in src:
+            if key != ENTRIES:
+                src.copy(src[key], out, name=key)
+    out.attrs["format"] = FORMAT
+    out.attrs["version"] = np.int64(VERSION)
+    entries = out.create_group(ENTRIES)
+    if src is not None and ENTRIES in src:
+        for key in src[ENTRIES]:
+            if key != skip:
+                src.copy(src[ENTRIES][key], entries, name=key)
+
+
+def _write_entry(entries: h5py.Group, name: str, stats: WrinkleStatistics, json_attrs: dict[str, str]) -> None:
+    group = entries.create_group(name)
+    m, cells, _, r1 = stats.theta.shape
+    _compressed(group, "theta", stats.theta, (1, cells, 8, r1))
+    _compressed(group, "lines", stats.lines, (1, cells, 8))
+    _compressed(group, "extent", stats.extent, (m,))
+    _compressed(group, "sigmas_px", stats.sigmas_px, (m,))
+    regions = np.array(stats.cell_regions, dtype=object).reshape(cells)
+    _compressed(group, "cell_regions", regions, (cells,), dtype=h5py.string_dtype("utf-8"))
+    group.attrs["resolution"] = np.int64(stats.resolution)
+    group.attrs["template_id"] = str(stats.template_id)
+    group.attrs["template_sha256"] = str(stats.template_sha256)
+    group.attrs["description"] = str(stats.description)
+    group.attrs["created"] = str(stats.created)
+    for key, text in json_attrs.items():
+        group.attrs[key] = text
+
+
+def _compressed(group: h5py.Group, key: str, data: np.ndarray, chunks: tuple[int, ...], dtype: Any = None) -> None:
+    if data.size == 0:
+        group.create_dataset(key, data=data, dtype=dtype)
+        return
+    group.create_dataset(key, data=data, dtype=dtype, chunks=chunks, compression="gzip", compression_opts=4, shuffle=dtype is None)
+
+
+def _to_json(value: Any, key: str, where: str) -> str:
+    if not isinstance(value, dict):
+        raise StoreError(f"{where}: field '{key}' must be a dict, not {type(value).__name__}")
+    try:
+        return json.dumps(value, ensure_ascii=False, default=_json_default)
+    except (TypeError, ValueError) as exc:
+        raise StoreError(f"{where}: field '{key}' cannot be stored as JSON ({exc})") from None
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+
+
+def _as_str(value: Any) -> str:
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(()).item()
+    if isinstance(value, bytes):
+        return value.decode("utf-8", errors="replace")
+    return str(value)
+
+
+def _as_int(value: Any) -> int | None:
+    if isinstance(value, np.ndarray) and value.size == 1:
+        value = value.reshape(()).item()
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        return None
+    return int(value)
+
+
+def _reason(exc: BaseException) -> str:
+    """The useful part of an h5py/OS error: the last parenthesised HDF5 detail or strerror."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    text = str(exc)
+    details = re.findall(r"\(([^()]*)\)", text)
+    return details[-1] if details else text
+
+
+def _holds(names: list[str]) -> str:
+    if not names:
+        return "the library is empty"
+    shown = ", ".join(names[:10]) + (", …" if len(names) > 10 else "")
+    return f"it holds {len(names)}: {shown}"
