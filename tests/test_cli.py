@@ -109,14 +109,22 @@ def test_bad_input_one_clear_line_and_nothing_changed(example_files, tmp_path, c
 
 
 def test_demo_writes_every_output(tmp_path):
+    import trimesh
+
     out = tmp_path / "demo"
     assert cli.main(["demo", "-o", str(out), "--size", "256", "-q"]) == 0
     report = json.loads((out / "report.json").read_text())
+    for name in ["normal.exr", "normal.png", "height.exr", "height.png", "height.json", "height_delta.exr",
+                 "displaced.obj", "face.h5", "library.h5", "demo.strokes.json", "figure7.png", "preview.png"]:
+        assert name in report["outputs"], name
     for name in report["outputs"]:
         assert (out / name).is_file(), name
-    assert report["counts"]["traced_lines"] > 1000
-    normals = imagefiles.read_image(out / "example_normal.png")
+    assert report["extraction"]["traced_lines"] > 1000
+    assert report["counts"]["strokes"] == 8 and report["counts"]["texels_changed"] > 1000
+    normals = imagefiles.read_image(out / "normal.png")
     assert normals.shape == (256, 256, 3)
+    mesh = trimesh.load(out / "displaced.obj", force="mesh", process=False)
+    assert len(mesh.vertices) > 1000
     assert HDF5Store(out / "library.h5").list() == [demo.DEMO_ENTRY]
     assert not [p for p in out.iterdir() if p.name.startswith(".")], "no temporary files left"
 

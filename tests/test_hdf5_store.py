@@ -331,7 +331,7 @@ def test_store_and_entry_uris(tmp_path: Path) -> None:
         split_entry_uri(str(path))
     with pytest.raises(StoreError, match="empty entry name"):
         split_entry_uri(f"{path}#")
-    with pytest.raises(StoreError, match=r"unknown scheme 'dir:'; known schemes: h5:"):
-        open_store("dir:folder/")
-    with pytest.raises(StoreError, match="known schemes: h5:"):
+    with pytest.raises(StoreError, match=r"unknown scheme 'zip:'; known schemes: dir:, h5:"):
+        open_store("zip:folder/")
+    with pytest.raises(StoreError, match="known schemes: dir:, h5:"):
         split_entry_uri("library.txt#x")

@@ -266,10 +266,11 @@ def test_empty_direction_bins_are_filled_from_neighbours():
     theta[0, 0, 6] = 3.0
     lines[0, 0, [2, 6]] = 5
     filled = profiles.filled_profiles(theta, lines)
-    assert filled[0, 0, 2, 0] == 1.0 and filled[0, 0, 6, 0] == 3.0
-    assert filled[0, 0, 4, 0] == pytest.approx(2.0)
-    assert filled[0, 0, 3, 0] == pytest.approx(1.5)
-    assert filled[0, 0, 0, 0] == pytest.approx(2.0)
+    assert filled[0, 0, 2, 1] == 1.0 and filled[0, 0, 6, 1] == 3.0
+    assert filled[0, 0, 4, 1] == pytest.approx(2.0)
+    assert filled[0, 0, 3, 1] == pytest.approx(1.5)
+    assert filled[0, 0, 0, 1] == pytest.approx(2.0)
+    assert np.all(filled[..., 0] == 0), "no tilt on the stroke itself, where its direction is undefined"
 
 
 def test_demo_face_forehead_lines_are_traced_vertically():

@@ -68,7 +68,7 @@ def uv_to_pixel(u: np.ndarray | float, v: np.ndarray | float, size: int):
 def uv_grid(size: int) -> tuple[np.ndarray, np.ndarray]:
     """(u, v) of every pixel centre of a size-N map, each `(N, N)` float64."""
     idx = np.arange(size, dtype=np.float64)
-    u, v = pixel_to_uv(idx[None, :], idx[:, None], size)
+    u, v = pixel_to_uv(idx[:, None], idx[None, :], size)
     return np.broadcast_to(u, (size, size)).copy(), np.broadcast_to(v, (size, size)).copy()
 
 

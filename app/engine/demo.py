@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter
 
 from app.engine import conventions as cv
@@ -121,59 +122,161 @@ def demo_normals(size: int = cv.DEFAULT_SIZE) -> tuple[np.ndarray, np.ndarray]:
 DEMO_ENTRY = "demo-example"
 
 
-def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
-    """The pipeline stages available so far on the demo face, with a `report.json`.
+def _bump(u, v, cu, cv, su, sv, amount):
+    return amount * np.exp(-(((u - cu) / su) ** 2 + ((v - cv) / sv) ** 2))
 
-    Writes the example face's normal map (16-bit PNG) and a shaded preview, its statistics
-    as entry `demo-example` of `library.h5`, and a Fig. 7 inspection picture of Θ_s with
-    center-lines and boundaries. Every file is written atomically.
+
+def demo_head_mesh(rows: int = 200, cols: int = 170, lambda_max: float = 1.75, phi_max: float = 1.15):
+    """A procedurally modelled head (face, brows, nose, lips, chin) whose own UVs are the default
+    template's canonical frame, so the template anchors are its landmarks. Returns a trimesh."""
+    import trimesh
+
+    u, v = np.meshgrid(np.linspace(0.0, 1.0, cols), np.linspace(0.0, 1.0, rows))
+    lam = (u - 0.5) * 2.0 * lambda_max
+    phi = (v - 0.5) * 2.0 * phi_max
+    anchors = _anchors()
+    eye_l = 0.5 * (anchors["eye_outer_L"] + anchors["eye_inner_L"])
+    eye_r = 0.5 * (anchors["eye_outer_R"] + anchors["eye_inner_R"])
+    nose, chin = anchors["nose_tip"], anchors["chin"]
+    mouth = 0.5 * (anchors["mouth_L"] + anchors["mouth_R"])
+    relief = (_bump(u, v, nose[0], nose[1] + 0.04, 0.022, 0.06, 0.16)
+              + _bump(u, v, nose[0], nose[1], 0.03, 0.02, 0.06)
+              - _bump(u, v, *eye_l, 0.045, 0.025, 0.05) - _bump(u, v, *eye_r, 0.045, 0.025, 0.05)
+              + _bump(u, v, 0.5, eye_l[1] + 0.045, 0.16, 0.018, 0.035)
+              + _bump(u, v, *mouth, 0.05, 0.02, 0.035) + _bump(u, v, chin[0], chin[1] + 0.02, 0.05, 0.03, 0.05)
+              + _bump(u, v, eye_l[0] + 0.02, eye_l[1] - 0.1, 0.06, 0.05, 0.03)
+              + _bump(u, v, eye_r[0] - 0.02, eye_r[1] - 0.1, 0.06, 0.05, 0.03))
+    radius = 1.0 + relief
+    x = 0.78 * radius * np.cos(phi) * np.sin(lam)
+    y = 1.05 * radius * np.sin(phi)
+    z = 0.92 * radius * np.cos(phi) * np.cos(lam)
+    vertices = np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    faces = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+    uv = np.stack([u, v], axis=-1).reshape(-1, 2)
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False,
+                           visual=trimesh.visual.TextureVisuals(uv=uv))
+    return mesh
+
+
+def _anchors() -> dict[str, np.ndarray]:
+    from app.engine.template import default_template
+
+    return {k: np.asarray(p, dtype=np.float64) for k, p in default_template().anchors.items()}
+
+
+def demo_face(size: int = cv.DEFAULT_SIZE):
+    """Face maps of the demo head on its own UVs, landmarks = the template anchors."""
+    from app.engine.facemaps import mesh_maps
+
+    maps = mesh_maps(demo_head_mesh(), _anchors(), size, uv_mode="own", source="built-in demo head")
+    maps.source = {"file": "built-in demo head", "sha256": ""}
+    return maps
+
+
+def demo_stroke_set():
+    """An aging sketch for the demo: forehead lines, glabella, crow's feet (mirrored),
+    nasolabial folds (mirrored) and marionette lines, with tablet-like pressure."""
+    from app.engine.strokes import Stroke, StrokeSet
+
+    def stroke(sid, points, pressures, mirror=False, n=60):
+        pts = np.asarray(points, dtype=np.float64)
+        knots = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+        t = np.linspace(0.0, knots[-1], n)
+        curve = make_interp_spline(knots, pts, k=min(3, len(pts) - 1))
+        uv = curve(t)
+        p = np.interp(t / knots[-1], np.linspace(0, 1, len(pressures)), pressures)
+        return Stroke(np.column_stack([uv, p]), id=sid, brush={"gain": 1.0, "mirror": mirror})
+
+    strokes = [
+        stroke("forehead-1", [(0.36, 0.80), (0.45, 0.81), (0.55, 0.812), (0.64, 0.80)], [0.2, 0.6, 0.65, 0.2]),
+        stroke("forehead-2", [(0.38, 0.84), (0.50, 0.852), (0.62, 0.84)], [0.15, 0.5, 0.15]),
+        stroke("forehead-3", [(0.41, 0.875), (0.50, 0.885), (0.59, 0.875)], [0.1, 0.35, 0.1]),
+        stroke("glabella", [(0.485, 0.725), (0.478, 0.765)], [0.5, 0.2], mirror=True, n=20),
+        stroke("crowsfeet-1", [(0.615, 0.71), (0.655, 0.725)], [0.35, 0.05], mirror=True, n=20),
+        stroke("crowsfeet-2", [(0.617, 0.697), (0.66, 0.69)], [0.35, 0.05], mirror=True, n=20),
+        stroke("nasolabial", [(0.548, 0.60), (0.568, 0.57), (0.575, 0.53), (0.57, 0.50)], [0.3, 0.9, 0.8, 0.3],
+               mirror=True),
+        stroke("marionette", [(0.56, 0.51), (0.565, 0.47), (0.56, 0.44)], [0.4, 0.5, 0.1], mirror=True, n=30),
+    ]
+    return StrokeSet(strokes)
+
+
+def suggested_gain(stats, target_peak: float = 0.15) -> float:
+    """Gain at which a mid-pressure stroke tilts the normals by about `target_peak` radians:
+    real examples' profiles peak at a few milliradians (SPEC §11), too faint to see at gain 1."""
+    peak = float(np.median(stats.theta[1:5].max(axis=(2, 3))[stats.lines[1:5].sum(axis=2) > 0]))
+    return float(np.clip(target_peak / max(peak, 1e-6), 1.0, 200.0))
+
+
+def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
+    """The whole pipeline on the built-in demo, headless (SPEC §12 `wrinkles demo`).
+
+    Example face → statistics (`library.h5#demo-example`, Fig. 7 view); demo head → face maps
+    (`face.h5`); the demo sketch (`demo.strokes.json`) → synthesis → normal maps, heights,
+    displaced mesh and `report.json`; `preview.png` shows the head before and after.
     """
     from app.engine import imagefiles, previews, profiles
     from app.engine.atomic import atomic_write_text
+    from app.engine.facemaps import save_facemaps
     from app.engine.normalmaps import encode_normal_map
+    from app.engine.pipeline import apply_strokes
+    from app.engine.strokes import save_stroke_set
     from app.engine.template import default_template, identity_placement
     from stats_library.stores.hdf5 import HDF5Store
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    say = progress or (lambda fraction, message: None)
     timings: dict[str, float] = {}
+
+    say(0.0, "example face")
     t0 = time.perf_counter()
     normals, mask = demo_normals(size)
-    timings["example_face"] = time.perf_counter() - t0
     imagefiles.write_png16(out_dir / "example_normal.png", encode_normal_map(normals))
-    imagefiles.write_png8(out_dir / "example_shaded.png", previews.shaded_view(normals))
-
-    placement = identity_placement(default_template())
-    t0 = time.perf_counter()
-    stats = profiles.extract_statistics(normals, mask, placement, progress=progress,
-                                        source={"file": "built-in demo face", "sha256": ""},
+    stats = profiles.extract_statistics(normals, mask, identity_placement(default_template()),
+                                        source={"file": "built-in demo example face", "sha256": ""},
                                         description="procedural demo example face")
+    HDF5Store(out_dir / "library.h5").put(DEMO_ENTRY, stats, overwrite=True)
     timings["statistics"] = time.perf_counter() - t0
-    library = HDF5Store(out_dir / "library.h5")
-    library.put(DEMO_ENTRY, stats, overwrite=True)
-
-    t0 = time.perf_counter()
     params = profiles.ExtractionParams()
     r0, c0 = (int(x) for x in cv.uv_to_pixel(0.36, 0.90, size))
     span = int(cv.scale_px(256, size))
-    window = (slice(r0, r0 + span), slice(c0, c0 + span))
-    figure = previews.figure7(normals, mask, params.sigmas_px(size)[:4], params.max_length_px(size), window)
+    figure = previews.figure7(normals, mask, params.sigmas_px(size)[:4], params.max_length_px(size),
+                              (slice(r0, r0 + span), slice(c0, c0 + span)))
     imagefiles.write_png8(out_dir / "figure7.png", figure)
-    timings["figure7"] = time.perf_counter() - t0
 
-    summary = stats.summary()
-    report = {
+    say(0.3, "demo head face maps")
+    t0 = time.perf_counter()
+    face = demo_face(size)
+    save_facemaps(face, out_dir / "face.h5")
+    timings["face_maps"] = time.perf_counter() - t0
+    sketch = demo_stroke_set()
+    save_stroke_set(sketch, out_dir / "demo.strokes.json")
+
+    say(0.5, "synthesis and exports")
+    gain = suggested_gain(stats)
+    report = apply_strokes(face, stats, sketch, out_dir, gain=gain,
+                           inputs={"face": "built-in demo head", "strokes": "demo.strokes.json",
+                                   "statistics": f"h5:{out_dir / 'library.h5'}#{DEMO_ENTRY}"})
+    from app.engine.imagefiles import read_image
+
+    after = np.clip(read_image(out_dir / "normal.png") * 2.0 - 1.0, -1, 1)
+    r0, r1 = (int(x) for x in cv.uv_to_pixel(0.5, 0.93, size)[0:1] + cv.uv_to_pixel(0.5, 0.40, size)[0:1])
+    c0, c1 = (int(x) for x in (cv.uv_to_pixel(0.28, 0.5, size)[1], cv.uv_to_pixel(0.72, 0.5, size)[1]))
+    window = (slice(r0, r1), slice(c0, c1))
+    imagefiles.write_png8(out_dir / "preview.png", previews.tile(
+        [previews.shaded_view(face.normals[window]), previews.shaded_view(after[window])], columns=2))
+
+    report.update({
         "command": "demo",
-        "size": size,
-        "stages_run": ["example face", "statistics", "library", "inspection"],
-        "stages_not_yet_available": ["synthesis with strokes", "normal-to-height", "mesh export"],
+        "timings_s": {**report["timings_s"], **{k: round(v, 3) for k, v in timings.items()}},
         "statistics_entry": f"h5:{out_dir / 'library.h5'}#{DEMO_ENTRY}",
-        "parameters": stats.params | {"placement": "identity (default template)"},
-        "timings_s": {k: round(v, 3) for k, v in timings.items()},
-        "counts": {"traced_lines": int(stats.lines.sum()), "cells": stats.n_cells},
-        "region_peaks_mrad": {r: [round(p * 1000, 3) for p in info["peak_theta"]]
-                              for r, info in summary["regions"].items()},
-        "outputs": ["example_normal.png", "example_shaded.png", "library.h5", "figure7.png", "report.json"],
-    }
+        "extraction": {"traced_lines": int(stats.lines.sum()), "extent_px": [float(e) for e in stats.extent]},
+        "outputs": sorted(set(report["outputs"]) | {"example_normal.png", "library.h5", "figure7.png", "face.h5",
+                                                    "demo.strokes.json", "preview.png"}),
+    })
     atomic_write_text(out_dir / "report.json", json.dumps(report, indent=2))
+    say(1.0, "done")
     return report

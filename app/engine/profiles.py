@@ -364,7 +364,9 @@ def filled_profiles(theta: np.ndarray, lines: np.ndarray) -> np.ndarray:
     A bin without traced lines is missing data, not a flat profile: it is interpolated in
     angle between the nearest non-empty bins on either side (a cell with a single non-empty
     bin takes it everywhere). Cells with no lines at a scale stay zero; the dual-graph
-    lookup drops them.
+    lookup drops them. The sample at t = 0 is set to 0: the direction to a stroke is
+    undefined on it, so a tilt there would make the normals jump across every stroke (the
+    measured value is the Θ of the discrete center-line pixel, up to a pixel off the valley).
     """
     theta = np.asarray(theta, dtype=np.float32)
     out = theta.copy()
@@ -379,6 +381,7 @@ def filled_profiles(theta: np.ndarray, lines: np.ndarray) -> np.ndarray:
                 before = have[(k - have) % 8 == ((k - have) % 8).min()][0]
                 da, db = (after - k) % 8, (k - before) % 8
                 out[s, c, k] = (theta[s, c, before] * da + theta[s, c, after] * db) / (da + db)
+    out[..., 0] = 0.0
     return out
 
 

@@ -87,48 +87,14 @@ class HDF5Store:
         """Read entry `name` completely, checking every dataset's presence and shape."""
         name = self._name(name)
         with self._open() as f:
-            group = self._entry(f, name)
-            where = self._where(name)
-            datasets = _checked_datasets(group, where)
-            meta = _read_metadata(group, where)
-            arrays = {key: _read(ds, key, where) for key, ds in datasets.items()}
-            regions = [str(r) for r in _read(datasets["cell_regions"].asstr(), "cell_regions", where)]
-        try:
-            return WrinkleStatistics(
-                theta=arrays["theta"],
-                lines=arrays["lines"],
-                extent=arrays["extent"],
-                sigmas_px=arrays["sigmas_px"],
-                cell_regions=regions,
-                **meta,
-            )
-        except StatisticsError as exc:
-            raise StoreError(f"{where}: {exc}") from None
+            return read_entry(self._entry(f, name), self._where(name))
 
     def describe(self, name: str) -> dict[str, Any]:
         """Metadata of entry `name` (as `WrinkleStatistics.metadata()`, plus `name`, `store` and
         the region labels) without reading `theta` or `lines`."""
         name = self._name(name)
         with self._open() as f:
-            group = self._entry(f, name)
-            where = self._where(name)
-            datasets = _checked_datasets(group, where)
-            meta = _read_metadata(group, where)
-            theta_shape = datasets["theta"].shape
-            extent = _read(datasets["extent"], "extent", where)
-            sigmas = _read(datasets["sigmas_px"], "sigmas_px", where)
-            regions = _read(datasets["cell_regions"].asstr(), "cell_regions", where)
-        return {
-            "name": name,
-            "store": self.uri,
-            **meta,
-            "sigmas_px": [float(s) for s in np.ravel(sigmas)],
-            "extent": [float(e) for e in np.ravel(extent)],
-            "n_scales": int(theta_shape[0]),
-            "n_cells": int(theta_shape[1]),
-            "max_radius": int(theta_shape[3] - 1),
-            "regions": sorted({str(r) for r in regions} - {MASKED_REGION}),
-        }
+            return {"name": name, "store": self.uri, **describe_entry(self._entry(f, name), self._where(name))}
 
     # ---- writing ---------------------------------------------------------------------
 
@@ -136,14 +102,8 @@ class HDF5Store:
         """Store `stats` as entry `name`, all or nothing; refuse to replace an entry unless
         `overwrite` is true."""
         name = self._name(name)
-        if not isinstance(stats, WrinkleStatistics):
-            raise TypeError(f"{self.path}: can only store WrinkleStatistics, not {type(stats).__name__}")
         where = self._where(name)
-        try:
-            stats.validate()
-        except StatisticsError as exc:
-            raise StoreError(f"{where}: refusing to store an invalid entry: {exc}") from None
-        json_attrs = {key: _to_json(getattr(stats, key), key, where) for key in _JSON_ATTRS}
+        json_attrs = prepare_entry(stats, where)
 
         def check(src: h5py.File | None) -> None:
             if not overwrite and src is not None and name in src.get(ENTRIES, {}):
@@ -173,31 +133,8 @@ class HDF5Store:
     def _where(self, name: str) -> str:
         return f"{self.path}: entry '{name}'"
 
-    @contextlib.contextmanager
-    def _open(self) -> Iterator[h5py.File]:
-        """Open the library read-only and check its root; every failure names the file."""
-        if not self.path.exists():
-            raise StoreError(f"{self.path}: no such statistics library")
-        if self.path.is_dir():
-            raise StoreError(f"{self.path}: is a folder, not an HDF5 statistics library")
-        if not os.access(self.path, os.R_OK):
-            raise StoreError(f"{self.path}: cannot read the statistics library (permission denied)")
-        try:
-            f = h5py.File(self.path, "r", locking=False)
-        except OSError as exc:
-            reason = _reason(exc)
-            if "signature" in reason:
-                what = "not an HDF5 file"
-            elif "truncated" in reason:
-                what = "truncated HDF5 file (an interrupted copy?)"
-            else:
-                what = "unreadable HDF5 file"
-            raise StoreError(f"{self.path}: {what} ({reason})") from None
-        try:
-            _check_root(f, str(self.path))
-            yield f
-        finally:
-            f.close()
+    def _open(self) -> contextlib.AbstractContextManager[h5py.File]:
+        return open_library(self.path)
 
     def _entry(self, f: h5py.File, name: str) -> h5py.Group:
         entries = f.get(ENTRIES)
@@ -219,49 +156,139 @@ class HDF5Store:
         folder = self.path.parent
         if not folder.is_dir():
             raise StoreError(f"{self.path}: folder {folder} does not exist")
-        with self._locked():
-            self._remove_stale_temps()
+        with exclusive_lock(self.lock_path):
+            remove_stale_temps(self.path)
             existed = self.path.exists()
-            try:
-                with atomic_path(self.path) as tmp:
-                    with contextlib.ExitStack() as stack:
-                        src = stack.enter_context(self._open()) if existed else None
-                        check(src)
-                        out = stack.enter_context(h5py.File(tmp, "w", locking=False))
-                        _copy_library(src, out, skip)
-                        if add is not None:
-                            add(out[ENTRIES])
-                        out.flush()
-                    mode = (self.path.stat().st_mode & 0o7777) if existed else (0o666 & ~_UMASK)
-                    os.chmod(tmp, mode)
-            except OSError as exc:
-                raise StoreError(
-                    f"{self.path}: could not write the library, left unchanged ({_reason(exc)})"
-                ) from exc
+            with contextlib.ExitStack() as stack:
+                src = stack.enter_context(self._open()) if existed else None
+                check(src)
+                write_library(self.path, src, skip, add)
 
-    @contextlib.contextmanager
-    def _locked(self) -> Iterator[None]:
-        """Hold an exclusive lock on `<path>.lock` so writers from any process take turns."""
-        try:
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
-        except OSError as exc:
-            raise StoreError(f"{self.lock_path}: cannot open the lock file ({_reason(exc)})") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
-            yield
-        finally:
-            os.close(fd)
 
-    def _remove_stale_temps(self) -> None:
-        """Delete temp files of writers that were killed mid-write (we hold the lock, so no
-        live writer owns one). Names follow `atomic_path`: `.<name>.XXXX.tmp<ext>`."""
-        prefix = f".{self.path.name}."
-        suffix = ".tmp" + "".join(self.path.suffixes[-1:])
-        folder = self.path.parent if str(self.path.parent) else Path(".")
-        for candidate in folder.iterdir():
-            if candidate.name.startswith(prefix) and candidate.name.endswith(suffix):
-                with contextlib.suppress(OSError):
-                    candidate.unlink()
+# ---- shared by every store that keeps entries in HDF5 files (this one, `dir:`) -------------
+
+
+@contextlib.contextmanager
+def open_library(path: Path) -> Iterator[h5py.File]:
+    """Open a library file read-only and check its root; every failure names the file."""
+    if not path.exists():
+        raise StoreError(f"{path}: no such statistics library")
+    if path.is_dir():
+        raise StoreError(f"{path}: is a folder, not an HDF5 statistics library")
+    if not os.access(path, os.R_OK):
+        raise StoreError(f"{path}: cannot read the statistics library (permission denied)")
+    try:
+        f = h5py.File(path, "r", locking=False)
+    except OSError as exc:
+        reason = _reason(exc)
+        if "signature" in reason:
+            what = "not an HDF5 file"
+        elif "truncated" in reason:
+            what = "truncated HDF5 file (an interrupted copy?)"
+        else:
+            what = "unreadable HDF5 file"
+        raise StoreError(f"{path}: {what} ({reason})") from None
+    try:
+        _check_root(f, str(path))
+        yield f
+    finally:
+        f.close()
+
+
+def read_entry(group: h5py.Group, where: str) -> WrinkleStatistics:
+    """The entry stored in `group`, completely read and checked; errors start with `where`."""
+    datasets = _checked_datasets(group, where)
+    meta = _read_metadata(group, where)
+    arrays = {key: _read(ds, key, where) for key, ds in datasets.items()}
+    regions = [str(r) for r in _read(datasets["cell_regions"].asstr(), "cell_regions", where)]
+    try:
+        return WrinkleStatistics(
+            theta=arrays["theta"],
+            lines=arrays["lines"],
+            extent=arrays["extent"],
+            sigmas_px=arrays["sigmas_px"],
+            cell_regions=regions,
+            **meta,
+        )
+    except StatisticsError as exc:
+        raise StoreError(f"{where}: {exc}") from None
+
+
+def describe_entry(group: h5py.Group, where: str) -> dict[str, Any]:
+    """Metadata of the entry in `group` (as `WrinkleStatistics.metadata()` plus the region
+    labels) without reading `theta` or `lines`."""
+    datasets = _checked_datasets(group, where)
+    meta = _read_metadata(group, where)
+    theta_shape = datasets["theta"].shape
+    extent = _read(datasets["extent"], "extent", where)
+    sigmas = _read(datasets["sigmas_px"], "sigmas_px", where)
+    regions = _read(datasets["cell_regions"].asstr(), "cell_regions", where)
+    return {
+        **meta,
+        "sigmas_px": [float(s) for s in np.ravel(sigmas)],
+        "extent": [float(e) for e in np.ravel(extent)],
+        "n_scales": int(theta_shape[0]),
+        "n_cells": int(theta_shape[1]),
+        "max_radius": int(theta_shape[3] - 1),
+        "regions": sorted({str(r) for r in regions} - {MASKED_REGION}),
+    }
+
+
+def prepare_entry(stats: WrinkleStatistics, where: str) -> dict[str, str]:
+    """Check `stats` before any file is touched; return its dict fields as JSON attributes."""
+    if not isinstance(stats, WrinkleStatistics):
+        raise TypeError(f"{where}: can only store WrinkleStatistics, not {type(stats).__name__}")
+    try:
+        stats.validate()
+    except StatisticsError as exc:
+        raise StoreError(f"{where}: refusing to store an invalid entry: {exc}") from None
+    return {key: _to_json(getattr(stats, key), key, where) for key in _JSON_ATTRS}
+
+
+def write_library(
+    path: Path, src: h5py.File | None, skip: str | None, add: Callable[[h5py.Group], None] | None
+) -> None:
+    """Atomically replace `path` by a copy of `src` (or an empty library) minus entry `skip`,
+    with `add` called on the new `/entries` group; on failure `path` is left as it was."""
+    try:
+        existed = path.exists()
+        with atomic_path(path) as tmp:
+            with h5py.File(tmp, "w", locking=False) as out:
+                _copy_library(src, out, skip)
+                if add is not None:
+                    add(out[ENTRIES])
+                out.flush()
+            os.chmod(tmp, (path.stat().st_mode & 0o7777) if existed else (0o666 & ~_UMASK))
+    except OSError as exc:
+        raise StoreError(f"{path}: could not write the library, left unchanged ({_reason(exc)})") from exc
+
+
+@contextlib.contextmanager
+def exclusive_lock(lock_path: Path) -> Iterator[None]:
+    """Hold an exclusive `flock` on `lock_path` so writers from any process take turns; the
+    kernel drops it when the holder dies, so a killed writer never blocks the next."""
+    try:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as exc:
+        raise StoreError(f"{lock_path}: cannot open the lock file ({_reason(exc)})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def remove_stale_temps(target: Path, any_name: bool = False) -> None:
+    """Delete temp files of `target` (with `any_name`, of every file in its folder with its
+    extension) left by writers killed mid-write. Call with the lock held that covers them, so
+    no live writer owns one. Names follow `atomic_path`: `.<name>.XXXX.tmp<ext>`."""
+    prefix = "." if any_name else f".{target.name}."
+    suffix = ".tmp" + "".join(target.suffixes[-1:])
+    folder = target.parent if str(target.parent) else Path(".")
+    for candidate in folder.iterdir():
+        if candidate.name.startswith(prefix) and candidate.name.endswith(suffix):
+            with contextlib.suppress(OSError):
+                candidate.unlink()
 
 
 # ---- file format helpers ------------------------------------------------------------------
@@ -351,7 +378,7 @@ def _read_metadata(group: h5py.Group, where: str) -> dict[str, Any]:
     return meta
 
 
-def _copy_library(src: h5py.File | None, out: h5py.File, skip: str) -> None:
+def _copy_library(src: h5py.File | None, out: h5py.File, skip: str | None) -> None:
     """Copy root attributes, other top-level objects and every entry but `skip` (raw chunks)."""
     if src is not None:
         for key, value in src.attrs.items():
