@@ -367,11 +367,24 @@ def cmd_strokes_transfer(args) -> int:
     return 0
 
 
+def cmd_gui(args) -> int:
+    """The application (SPEC §8); `--self-test OUT.png` is its smoke check."""
+    from app.ui.app import run
+
+    return run(args.project, args.self_test)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wrinkles", description="Wrinkle Studio: realistic facial wrinkles "
                                      "from sketchy drawings, augmented with statistics of example faces.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("gui", help="the application (also `wrinkles` with no command)")
+    p.add_argument("project", metavar="PROJECT", nargs="?", help="project file (*.wrinkles) to open")
+    p.add_argument("--self-test", metavar="OUT.png", help="open the demo, draw one stroke with synthetic pen "
+                   "events, save a screenshot of the window and exit (0 = the app works)")
+    p.set_defaults(func=cmd_gui)
 
     p = sub.add_parser("height", help="normal-to-height integration of a normal map (SPEC §7)")
     p.add_argument("normalmap", metavar="NORMALMAP", help="tangent-space normal map (PNG/JPEG/EXR)")
@@ -482,6 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command is None:
+        args = parser.parse_args(["gui"])
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

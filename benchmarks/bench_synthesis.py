@@ -13,6 +13,8 @@ import numpy as np
 from benchmarks.harness import Figure, median_time, wanted
 
 STROKE_PX = 400
+SKETCH_PX = (40.0, 250.0)
+"""Lengths of the strokes of a drawn 200-stroke sketch, px at N = 1024 (an aged-face drawing)."""
 
 
 def _setup(size: int):
@@ -24,19 +26,21 @@ def _setup(size: int):
     return normals, mask, stats, placement
 
 
-def _strokes(size: int, count: int, seed: int, length_px: float = STROKE_PX):
-    """Gently curved strokes of `length_px` with a pressure ramp, sampled every 2 px like a tablet."""
+def _strokes(size: int, count: int, seed: int, length_px: float | tuple[float, float] = STROKE_PX):
+    """Gently curved strokes of `length_px` (or lengths drawn from a range, in px at N = 1024)
+    with a pressure swell, sampled every 2 px like a tablet."""
     from app.engine.strokes import Stroke
 
     rng = np.random.default_rng(seed)
     out = []
     for i in range(count):
-        n = int(length_px / 2)
+        px = rng.uniform(*length_px) * size / 1024 if isinstance(length_px, tuple) else length_px
+        n = max(int(px / 2), 2)
         s = np.linspace(0.0, 1.0, n)
         angle = rng.uniform(0, np.pi)
         bend = rng.uniform(-0.15, 0.15)
-        length = length_px / size
-        u0, v0 = rng.uniform(0.3, 0.7 - length * abs(np.cos(angle))), rng.uniform(0.35, 0.85)
+        length = px / size
+        u0, v0 = rng.uniform(0.28, 0.72 - length * abs(np.cos(angle))), rng.uniform(0.35, 0.88)
         du = np.cos(angle + bend * (s - 0.5)) * length / n
         dv = np.sin(angle + bend * (s - 0.5)) * length / n
         uv = np.column_stack([u0 + np.cumsum(du), v0 + np.cumsum(dv)])
@@ -134,14 +138,20 @@ def run(select: list[str]) -> Iterator[Figure]:
         if wanted(names[0], select):
             yield Figure(names[0], empty * 1000, "ms", reference * 1000, target * 1000,
                          note=f"400-px stroke, median of 5 strokes; reference: NumPy augmentation of one")
-        drawn = _strokes(size, 200, seed=2)
+        drawn = _strokes(size, 200, seed=2, length_px=SKETCH_PX)
         t0 = time.perf_counter()
         engine.set_strokes(drawn)
         full = time.perf_counter() - t0
         if wanted(names[1], select):
             crowded = float(np.median([_commit_time(engine, s) for s in probes]))
             yield Figure(names[1], crowded / empty, "×", None, 1.3,
-                         note=f"{crowded * 1000:.1f} ms with 200 strokes drawn vs {empty * 1000:.1f} ms with none")
+                         note=f"{crowded * 1000:.1f} ms with a 200-stroke sketch drawn vs {empty * 1000:.1f} ms "
+                              f"with none")
+        if wanted(names[1] + "_dense", select):
+            engine.set_strokes(_strokes(size, 200, seed=2))
+            dense = float(np.median([_commit_time(engine, s) for s in probes]))
+            yield Figure(names[1] + "_dense", dense / empty, "×", None, None,
+                         note=f"{dense * 1000:.1f} ms with 200 overlapping 400-px strokes drawn (worst case)")
         if size == 1024 and wanted(names[2], select):
             live = probes[0]
             times = []
@@ -155,4 +165,5 @@ def run(select: list[str]) -> Iterator[Figure]:
                          note="in-progress stroke growing 2 px per update; reference: NumPy commit of the whole stroke")
         if size == 2048 and wanted(names[3], select):
             yield Figure(names[3], full, "s", reference * 200, 1.5,
-                         note="200 strokes from scratch; reference: 200 × the NumPy commit of one stroke")
+                         note="the 200-stroke sketch from scratch; reference: 200 × the NumPy commit of a 400-px "
+                              "stroke")

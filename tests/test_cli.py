@@ -138,3 +138,60 @@ def test_console_entry_point_exit_codes(tmp_path):
     assert "Traceback" not in bad.stderr and "x.png" in bad.stderr
     usage = subprocess.run([sys.executable, "-m", "app", "extract"], capture_output=True, text=True)
     assert usage.returncode == 2
+
+
+@pytest.fixture(scope="module")
+def demo_assets(tmp_path_factory):
+    """A small demo run: face maps, library and stroke set to drive `apply` and `transfer`."""
+    out = tmp_path_factory.mktemp("demo_assets")
+    assert cli.main(["demo", "-o", str(out), "--size", "256", "-q"]) == 0
+    return out
+
+
+def test_apply_writes_normal_height_mesh_and_report(demo_assets, tmp_path):
+    out = tmp_path / "applied"
+    args = ["apply", str(demo_assets / "face.h5"), "--stats", f"{demo_assets / 'library.h5'}#{demo.DEMO_ENTRY}",
+            "--strokes", str(demo_assets / "demo.strokes.json"), "-o", str(out), "--gain", "12", "-q",
+            "--mesh-format", "ply"]
+    assert cli.main(args) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["counts"]["strokes"] == 8 and report["parameters"]["gain"] == 12
+    assert report["inputs"]["face"]["sha256"] == _digest(demo_assets / "face.h5")
+    for name in ("normal.exr", "normal.png", "height.exr", "height.png", "height_delta.exr", "displaced.ply"):
+        assert (out / name).is_file(), name
+    ours = imagefiles.read_image(out / "normal.exr")
+    theirs = imagefiles.read_image(demo_assets / "normal.exr")
+    assert np.abs(ours - theirs).max() > 1e-3, "a different gain gives a different map"
+
+
+def test_apply_bad_input_changes_nothing(demo_assets, tmp_path, capsys):
+    out = tmp_path / "applied"
+    bad = tmp_path / "bad.strokes.json"
+    bad.write_text('{"format": "wrinkle-strokes", "version": 9, "strokes": []}')
+    args = ["apply", str(demo_assets / "face.h5"), "--stats", f"{demo_assets / 'library.h5'}#{demo.DEMO_ENTRY}",
+            "--strokes", str(bad), "-o", str(out)]
+    assert cli.main(args) == 2
+    assert "bad.strokes.json" in capsys.readouterr().err and not out.exists()
+
+
+def test_strokes_transfer_between_faces(demo_assets, tmp_path):
+    from app.engine import strokes, template
+
+    face_b = tmp_path / "face_b.png"
+    normals, _ = demo.demo_normals(256)
+    imagefiles.write_png16(face_b, encode_normal_map(normals))
+    marks = REPO / "tests" / "data" / "leeperrysmith_uv_landmarks.json"
+    moved = tmp_path / "moved.strokes.json"
+    assert cli.main(["strokes", "transfer", str(demo_assets / "demo.strokes.json"), "--from",
+                     str(demo_assets / "face.h5"), "--to", str(face_b), "--to-landmarks", str(marks),
+                     "-o", str(moved)]) == 0
+    before = strokes.load_stroke_set(demo_assets / "demo.strokes.json")
+    after = strokes.load_stroke_set(moved)
+    source = template.identity_placement(template.default_template())
+    target = template.place_template(template.default_template(), template.read_landmarks(marks))
+    for a, b in zip(before.strokes, after.strokes):
+        ca, ua, va = template.uv_to_cell_coords(source, a.points[:, :2])
+        cb, ub, vb = template.uv_to_cell_coords(target, b.points[:, :2])
+        assert np.array_equal(ca, cb)
+        np.testing.assert_allclose(ua, ub, atol=1e-9)
+        np.testing.assert_allclose(va, vb, atol=1e-9)

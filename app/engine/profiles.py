@@ -390,30 +390,39 @@ def valid_cells(lines: np.ndarray, masked: np.ndarray) -> np.ndarray:
     return (lines.sum(axis=2) > 0) & ~np.asarray(masked, dtype=bool)[None, :]
 
 
-@numba.njit(cache=True)
-def profile_value(profiles, s, cell, dx, dy, r, extent):
-    """θ^P_s(d, r) of one cell: polar interpolation between direction bins, linear in r."""
-    if r < 0.0 or r > extent:
-        return 0.0
-    radius = profiles.shape[3] - 1
-    if r >= radius:
-        return 0.0
+@numba.njit(cache=True, inline="always")
+def _polar_coordinates(dx, dy, r):
+    """Bins (k0, k1), angular fraction, radius sample and fraction of a lookup at (d, r)."""
     a = np.arctan2(dy, dx) / (np.pi / 4.0)
     if a < 0.0:
         a += 8.0
     k0 = int(np.floor(a)) % 8
-    k1 = (k0 + 1) % 8
-    fa = a - np.floor(a)
     i0 = int(np.floor(r))
-    fr = r - i0
+    return k0, (k0 + 1) % 8, a - np.floor(a), i0, r - i0
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_value(profiles, s, cell, k0, k1, fa, i0, fr):
     v0 = profiles[s, cell, k0, i0] * (1.0 - fr) + profiles[s, cell, k0, i0 + 1] * fr
     v1 = profiles[s, cell, k1, i0] * (1.0 - fr) + profiles[s, cell, k1, i0 + 1] * fr
     return v0 * (1.0 - fa) + v1 * fa
 
 
 @numba.njit(cache=True)
+def profile_value(profiles, s, cell, dx, dy, r, extent):
+    """θ^P_s(d, r) of one cell: polar interpolation between direction bins, linear in r."""
+    if r < 0.0 or r > extent or r >= profiles.shape[3] - 1:
+        return 0.0
+    k0, k1, fa, i0, fr = _polar_coordinates(dx, dy, r)
+    return _cell_value(profiles, s, cell, k0, k1, fa, i0, fr)
+
+
+@numba.njit(cache=True)
 def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, extent):
     """θ^{P(y)}_s(d, r): the cells' lookups blended by dual-graph weights, invalid cells dropped."""
+    if r < 0.0 or r > extent or r >= profiles.shape[3] - 1:
+        return 0.0
+    k0, k1, fa, i0, fr = _polar_coordinates(dx, dy, r)
     total = 0.0
     norm = 0.0
     for j in range(cell_ids.shape[0]):
@@ -421,7 +430,7 @@ def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, exte
         wj = weights[j]
         if c < 0 or wj <= 0.0 or not valid[s, c]:
             continue
-        total += wj * profile_value(profiles, s, c, dx, dy, r, extent)
+        total += wj * _cell_value(profiles, s, c, k0, k1, fa, i0, fr)
         norm += wj
     if norm <= 0.0:
         return 0.0

@@ -209,18 +209,47 @@ def _tile_candidates_kernel(segs, alive, reach, n_trows, n_tcols, tile, tiles_wa
 
 
 @numba.njit(cache=True, parallel=True)
-def _scale_kernel(buckets, bucket, tile_per_row, tile_offsets, tile_ids, segs, reach, mask, cell_ids, weights,
-                  profiles, valid, s, extent_stats, ratio, omega):
-    """ω_s = θ_s·a for every pixel of the given buckets (SPEC §6, one scale)."""
+def _scale_kernel(buckets, bucket, tile_per_row, tile_offsets, tile_ids, segs, changed, full, reach, mask,
+                  cell_ids, weights, profiles, valid, s, extent_stats, ratio, omega, nearest):
+    """ω_s = θ_s·a for the pixels of the given buckets (SPEC §6, one scale).
+
+    Unless `full`, a pixel is recomputed only if one of the `changed` segments (added or
+    removed) lies within `min(r_min, reach) + 3σ_w` of it, `r_min` being its distance to the
+    nearest segment before the change (`nearest`, kept up to date): otherwise the change
+    cannot reach its soft-nearest terms and its ω_s stays as it was.
+    """
     size = mask.shape[0]
     half = (bucket - 1) * 0.70710678118654757
     sigma2 = 0.25
     for b in numba.prange(buckets.shape[0]):
         bi, bj = buckets[b, 0], buckets[b, 1]
-        tile = (bi * bucket // TILE) * tile_per_row + (bj * bucket // TILE)
-        cand = tile_ids[tile_offsets[tile]:tile_offsets[tile + 1]]
+        r_lo, r_hi = bi * bucket, min((bi + 1) * bucket, size)
+        c_lo, c_hi = bj * bucket, min((bj + 1) * bucket, size)
         cy = bi * bucket + 0.5 * (bucket - 1)
         cx = bj * bucket + 0.5 * (bucket - 1)
+        redo = np.ones((bucket, bucket), dtype=np.bool_)
+        if not full:
+            near = np.empty(changed.shape[0], dtype=np.int64)
+            n_near = 0
+            for q in range(changed.shape[0]):
+                d2, _ = _closest(cx, cy, changed[q])
+                if math.sqrt(d2) - half <= reach + CUTOFF:
+                    near[n_near] = q
+                    n_near += 1
+            any_redo = False
+            for r in range(r_lo, r_hi):
+                for c in range(c_lo, c_hi):
+                    dc2 = np.inf
+                    for q in range(n_near):
+                        d2, _ = _closest(np.float64(c), np.float64(r), changed[near[q]])
+                        dc2 = min(dc2, d2)
+                    bound = min(np.float64(nearest[r, c]), reach) + CUTOFF
+                    redo[r - r_lo, c - c_lo] = dc2 <= bound * bound
+                    any_redo = any_redo or redo[r - r_lo, c - c_lo]
+            if not any_redo:
+                continue
+        tile = (bi * bucket // TILE) * tile_per_row + (bj * bucket // TILE)
+        cand = tile_ids[tile_offsets[tile]:tile_offsets[tile + 1]]
         centre_d = np.empty(cand.shape[0], dtype=np.float64)
         upper = np.inf
         for q in range(cand.shape[0]):
@@ -234,19 +263,27 @@ def _scale_kernel(buckets, bucket, tile_per_row, tile_offsets, tile_ids, segs, r
             if centre_d[q] - half <= limit:
                 kept[nk] = cand[q]
                 nk += 1
-        for r in range(bi * bucket, min((bi + 1) * bucket, size)):
-            for c in range(bj * bucket, min((bj + 1) * bucket, size)):
+        dist2 = np.empty(nk, dtype=np.float64)
+        param = np.empty(nk, dtype=np.float64)
+        for r in range(r_lo, r_hi):
+            for c in range(c_lo, c_hi):
+                if not redo[r - r_lo, c - c_lo]:
+                    continue
                 omega[r, c, 0] = 0.0
                 omega[r, c, 1] = 0.0
+                nearest[r, c] = np.inf
                 if nk == 0 or not mask[r, c]:
                     continue
                 px = np.float64(c)
                 py = np.float64(r)
                 rmin2 = np.inf
                 for q in range(nk):
-                    d2, _ = _closest(px, py, segs[kept[q]])
+                    d2, t = _closest(px, py, segs[kept[q]])
+                    dist2[q] = d2
+                    param[q] = t
                     rmin2 = min(rmin2, d2)
                 rmin = math.sqrt(rmin2)
+                nearest[r, c] = rmin
                 if rmin > reach:
                     continue
                 lim2 = (rmin + CUTOFF) * (rmin + CUTOFF)
@@ -256,10 +293,11 @@ def _scale_kernel(buckets, bucket, tile_per_row, tile_offsets, tile_ids, segs, r
                 sdr = 0.0
                 smu = 0.0
                 for q in range(nk):
-                    seg = segs[kept[q]]
-                    d2, t = _closest(px, py, seg)
+                    d2 = dist2[q]
                     if d2 > lim2:
                         continue
+                    seg = segs[kept[q]]
+                    t = param[q]
                     w = math.exp(-(d2 - rmin2) / sigma2)
                     ri = math.sqrt(d2)
                     sw += w
@@ -428,6 +466,8 @@ class Synthesizer:
         self.weights = np.ascontiguousarray(weights, dtype=np.float32)
         self.omega = np.empty((self.n_scales, self.size, self.size, 2), dtype=np.float32)
         self.omega.fill(0.0)  # touch every page now, not during the first strokes
+        self.nearest = np.empty((self.n_scales, self.size, self.size), dtype=np.float32)
+        self.nearest.fill(np.inf)
         self.tables = [_SegmentTable() for _ in range(self.n_scales)]
         self.strokes: dict[str, Stroke] = {}
         self._geometry: dict[str, list[np.ndarray]] = {}
@@ -514,6 +554,7 @@ class Synthesizer:
                 self._scale_update(s, everything)
             else:
                 self.omega[s] = 0.0
+                self.nearest[s] = np.inf
         self._compose(everything)
         return self._change(everything)
 
@@ -550,14 +591,16 @@ class Synthesizer:
             _mark_buckets_kernel(np.ascontiguousarray(segs, dtype=np.float64), float(self.reach[s]),
                                  self.n_brows, self.n_brows, BUCKET, marks)
             buckets = np.argwhere(marks).astype(np.int64)
-            self._scale_update(s, buckets)
+            self._scale_update(s, buckets, segs)
             union |= marks
         buckets = np.argwhere(union).astype(np.int64)
         if len(buckets):
             self._compose(buckets)
         return self._change(buckets)
 
-    def _scale_update(self, s: int, buckets: np.ndarray) -> None:
+    def _scale_update(self, s: int, buckets: np.ndarray, changed: np.ndarray | None = None) -> None:
+        """Recompute scale s in `buckets`: every pixel, or with `changed` segments only the
+        pixels they can reach."""
         if len(buckets) == 0:
             return
         segs, alive = self.tables[s].view()
@@ -566,9 +609,11 @@ class Synthesizer:
         wanted[(buckets[:, 0] // per_tile) * self.n_trows + buckets[:, 1] // per_tile] = True
         offsets, ids = _tile_candidates_kernel(np.ascontiguousarray(segs), np.ascontiguousarray(alive),
                                                float(self.reach[s]), self.n_trows, self.n_trows, TILE, wanted)
-        _scale_kernel(buckets, BUCKET, self.n_trows, offsets, ids, np.ascontiguousarray(segs), float(self.reach[s]),
-                      self.mask, self.cell_ids, self.weights, self.profiles, self.valid, s,
-                      float(self.extent_stats[s]), float(self.ratio), self.omega[s])
+        full = changed is None
+        changed = np.empty((0, 6)) if full else np.ascontiguousarray(changed, dtype=np.float64)
+        _scale_kernel(buckets, BUCKET, self.n_trows, offsets, ids, np.ascontiguousarray(segs), changed, full,
+                      float(self.reach[s]), self.mask, self.cell_ids, self.weights, self.profiles, self.valid, s,
+                      float(self.extent_stats[s]), float(self.ratio), self.omega[s], self.nearest[s])
 
     def _compose(self, buckets: np.ndarray) -> None:
         _compose_kernel(buckets, BUCKET, self.mask, self.input, self.omega, self.gain, self.mode == "paper",
