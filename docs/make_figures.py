@@ -34,5 +34,20 @@ def figure7_leeperrysmith(size: int = 1024) -> Path:
     return out
 
 
+def demo_preview(size: int = 1024) -> Path:
+    """The demo head before and after the demo sketch (`wrinkles demo`'s preview.png)."""
+    import tempfile
+
+    from app.engine.demo import run_demo
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run_demo(Path(tmp), size=size)
+        image = Image.open(Path(tmp) / "preview.png")
+        out = DOCS / "demo_preview.png"
+        image.save(out, optimize=True)
+    return out
+
+
 if __name__ == "__main__":
     print(figure7_leeperrysmith())
+    print(demo_preview())

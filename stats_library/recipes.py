@@ -21,6 +21,7 @@ import math
 from pathlib import Path
 from typing import Any, Callable
 
+from app.engine.atomic import read_json
 from stats_library import registry
 from stats_library.errors import StoreError
 from stats_library.statistics import StatisticsError, WrinkleStatistics
@@ -199,12 +200,7 @@ def evaluate(recipe: dict[str, Any],
 def load_recipe(path: str | Path) -> dict[str, Any]:
     """Read and validate a recipe JSON file; errors name the file."""
     path = Path(path)
-    try:
-        recipe = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise RecipeError(f"{path}: cannot read the recipe ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RecipeError(f"{path}: not a JSON recipe ({exc})") from None
+    recipe = read_json(path, RecipeError, "JSON recipe")
     try:
         validate_recipe(recipe)
     except RecipeError as exc:

@@ -373,7 +373,7 @@ BAD_CLI = [
     (["stats", "mix", "--region", "chin={lib}#B", "--default", "{lib}#A", "-o", "{lib}#X"], "unknown region 'chin'"),
     (["stats", "mix", "--region", "forehead", "--default", "{lib}#A", "-o", "{lib}#X"], "REGION=STORE#NAME"),
     (["stats", "eval", "{bad_recipe}", "-o", "{lib}#X"], "unknown op 'warp'"),
-    (["stats", "eval", "{not_json}", "-o", "{lib}#X"], "not a JSON recipe"),
+    (["stats", "eval", "{not_json}", "-o", "{lib}#X"], "not a valid JSON recipe"),
     (["stats", "eval", "{lib}#A", "-o", "{lib}#X"], "was not made by operators"),
 ]
 

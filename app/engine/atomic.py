@@ -1,8 +1,9 @@
-"""Atomic file writes: write beside the target, flush to disk, then rename over it."""
+"""File helpers: atomic writes (write beside, flush, rename over) and checked JSON reads."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -55,3 +56,14 @@ def atomic_write_bytes(target: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(target: str | os.PathLike, text: str) -> None:
     """Write UTF-8 `text` to `target` atomically."""
     atomic_write_bytes(target, text.encode("utf-8"))
+
+
+def read_json(path: str | os.PathLike, error: type[Exception] = ValueError, what: str = "JSON file"):
+    """Parse a JSON file; failures raise `error` with one line naming the file and the problem."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise error(f"{path}: not a valid {what} ({exc})") from None

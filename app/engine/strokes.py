@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from app.engine import conventions as cv
-from app.engine.atomic import atomic_write_text
+from app.engine.atomic import atomic_write_text, read_json
 
 STROKES_FORMAT = "wrinkle-strokes"
 STROKES_VERSION = 1
@@ -235,14 +235,7 @@ class StrokeSet:
 
 def load_stroke_set(path: str | os.PathLike) -> StrokeSet:
     """Read and validate a `*.strokes.json` file."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise StrokeError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise StrokeError(f"{path}: not a valid JSON file ({exc})") from None
-    return StrokeSet.from_dict(data, str(path))
+    return StrokeSet.from_dict(read_json(path, StrokeError), str(path))
 
 
 def save_stroke_set(stroke_set: StrokeSet, path: str | os.PathLike) -> None:
