@@ -591,6 +591,33 @@ def vertex_tangents(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> 
     return tu, tv
 
 
+def vertex_frames(maps: "FaceMaps") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-vertex (N̂b, T̂, B̂) of the smooth base frame, for rendering the tangent-space maps.
+
+    The maps' normals are relative to the smooth base frame (SPEC §2.6), not to the mesh's own
+    shading frame: rendering them on the mesh's vertex normals would apply the nose, eyes and
+    mouth twice. The frame map is sampled (bilinear) at each vertex UV; vertices off the mask
+    keep the mesh's normal and UV tangents.
+    """
+    mesh = maps.mesh
+    tu, tv = vertex_tangents(mesh.vertices, mesh.faces, mesh.uv)
+    normal = _unit(np.asarray(mesh.vertex_normals, dtype=np.float64))
+    size = maps.size
+    row, col = conventions.uv_to_pixel(mesh.uv[:, 0], mesh.uv[:, 1], size)
+    r0 = np.clip(np.floor(row).astype(int), 0, size - 2)
+    c0 = np.clip(np.floor(col).astype(int), 0, size - 2)
+    fr = np.clip(row - r0, 0.0, 1.0)[:, None, None]
+    fc = np.clip(col - c0, 0.0, 1.0)[:, None, None]
+    f = maps.frame.astype(np.float64)
+    frame = ((f[r0, c0] * (1 - fc) + f[r0, c0 + 1] * fc) * (1 - fr)
+             + (f[r0 + 1, c0] * (1 - fc) + f[r0 + 1, c0 + 1] * fc) * fr)
+    inside = maps.mask[r0, c0] & maps.mask[r0, c0 + 1] & maps.mask[r0 + 1, c0] & maps.mask[r0 + 1, c0 + 1]
+    tu = np.where(inside[:, None], frame[:, 0], tu)
+    tv = np.where(inside[:, None], frame[:, 1], tv)
+    normal = np.where(inside[:, None], _unit(frame[:, 2]), normal)
+    return normal, tu, tv
+
+
 # --------------------------------------------------------------------------------------
 # FaceMaps
 # --------------------------------------------------------------------------------------

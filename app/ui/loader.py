@@ -1,0 +1,146 @@
+"""Loading a face and its statistics off the UI thread, with progress (SPEC §8: the UI never freezes).
+
+The built-in demo (face maps and default statistics entry) is computed once and then cached in
+the user cache folder as HDF5, so later starts are drawable within a couple of seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import traceback
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from PySide6.QtCore import QObject, QStandardPaths, QThread, Signal
+
+from app import __version__
+
+DEMO = "demo"
+DEMO_SIZE = 1024
+
+
+@dataclasses.dataclass
+class Assets:
+    """Everything a session needs: face maps, statistics, the mesh's per-vertex base frames
+    (normal and UV tangents the maps are relative to) and references."""
+
+    face: Any
+    stats: Any
+    normal: np.ndarray
+    tangent_u: np.ndarray
+    tangent_v: np.ndarray
+    face_ref: Any
+    stats_ref: str
+
+
+def cache_dir() -> Path:
+    """The user cache folder of the app (created on demand)."""
+    path = Path(QStandardPaths.writableLocation(QStandardPaths.StandardLocation.CacheLocation) or
+                Path.home() / ".cache" / "wrinkle-studio")
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _demo_face(size: int, say: Callable[[float, str], None]):
+    from app.engine import demo, facemaps
+
+    cached = cache_dir() / f"demo-face-{__version__}-{size}.h5"
+    if cached.is_file():
+        try:
+            return facemaps.load_facemaps(cached), None
+        except (OSError, ValueError, KeyError):
+            cached.unlink(missing_ok=True)
+    say(0.05, "modelling the demo head")
+    return demo.demo_face(size), cached
+
+
+def _demo_stats(size: int, say: Callable[[float, str], None]):
+    from app.engine import demo, profiles, template
+    from stats_library.stores.hdf5 import HDF5Store
+
+    store = HDF5Store(cache_dir() / f"demo-stats-{__version__}-{size}.h5")
+    try:
+        return store.get(demo.DEMO_ENTRY), None
+    except (OSError, ValueError, KeyError):
+        pass
+    say(0.4, "extracting the default wrinkle statistics (first start only)")
+    normals, mask = demo.demo_normals(size)
+    stats = profiles.extract_statistics(normals, mask, template.identity_placement(template.default_template()),
+                                        source={"file": "built-in demo example face", "sha256": ""},
+                                        description="procedural demo example face")
+    return stats, store
+
+
+def load_assets(face_ref: Any, stats_ref: str,
+                say: Callable[[float, str], None]) -> tuple[Assets, list[Callable[[], None]]]:
+    """Face (`"demo"` or `{"path", "landmarks", "size"}`) and statistics (`"demo"` or `STORE#NAME`),
+    plus the demo-cache writes still to do (run them after the UI has what it needs)."""
+    from app.engine import demo, facemaps, strokes, synthesis
+    from stats_library import registry
+
+    face_cache = stats_store = None
+    if face_ref == DEMO:
+        face, face_cache = _demo_face(DEMO_SIZE, say)
+    else:
+        say(0.05, f"loading {Path(face_ref['path']).name}")
+        face = facemaps.load_face(face_ref["path"], face_ref.get("landmarks"), size=face_ref.get("size") or DEMO_SIZE)
+    if face.mesh is None:
+        raise ValueError(f"{face_ref}: the 3D view needs a mesh with UVs (this face has only maps)")
+    say(0.35, "statistics")
+    if stats_ref == DEMO:
+        stats, stats_store = _demo_stats(DEMO_SIZE, say)
+    else:
+        stats = registry.get_entry(stats_ref)
+    say(0.8, "preparing synthesis")
+    mesh = face.mesh
+    normal, tangent_u, tangent_v = facemaps.vertex_frames(face)
+    warm = synthesis.Synthesizer(face.normals[:64, :64], face.mask[:64, :64], stats, face.placement)
+    warm.replace(strokes.Stroke(np.array([[0.5, 0.5, 0.5], [0.55, 0.5, 0.6]]), id="warm-up"))
+    writes = []
+    if face_cache is not None:
+        writes.append(lambda: facemaps.save_facemaps(face, face_cache))
+    if stats_store is not None:
+        writes.append(lambda: stats_store.put(demo.DEMO_ENTRY, stats, overwrite=True))
+    return Assets(face, stats, normal, tangent_u, tangent_v, face_ref, stats_ref), writes
+
+
+def _quietly(write: Callable[[], None]) -> None:
+    """A cache write that may fail (read-only home): the app works without it."""
+    try:
+        write()
+    except OSError:
+        pass
+
+
+class Loader(QThread):
+    """Runs `load_assets` in a thread; `progress(fraction, message)`, then `loaded` or `failed`."""
+
+    progress = Signal(float, str)
+    loaded = Signal(object)
+    failed = Signal(str)
+
+    def __init__(self, face_ref: Any = DEMO, stats_ref: str = DEMO, parent: QObject | None = None) -> None:
+        super().__init__(parent)
+        self.face_ref = face_ref
+        self.stats_ref = stats_ref
+
+    def run(self) -> None:
+        try:
+            assets, cache_writes = load_assets(self.face_ref, self.stats_ref, self.progress.emit)
+        except (OSError, ValueError, KeyError) as exc:
+            self.failed.emit(str(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc))
+            return
+        except Exception as exc:  # a bug: report it rather than leave a loading window forever
+            traceback.print_exc()
+            self.failed.emit(f"{type(exc).__name__}: {exc}")
+            return
+        self.loaded.emit(assets)
+        for write in cache_writes:
+            _quietly(write)
+
+
+def env_flag(name: str) -> bool:
+    """Whether a test/automation environment variable is set to a true value."""
+    return os.environ.get(name, "").strip().lower() in {"1", "true", "yes"}

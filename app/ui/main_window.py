@@ -1,0 +1,447 @@
+"""The main window (SPEC §8): viewport, strokes dock, menus, status bar, projects, autosave/recovery.
+
+It appears at once on the built-in demo face; the face and default statistics load in a worker
+thread behind a progress bar, and drawing is enabled as soon as they are ready (`ready` signal).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from PySide6.QtCore import QLockFile, QSettings, Qt, QTimer, Signal
+from PySide6.QtGui import QAction, QColor, QImage, QKeySequence, QPainter, QPen
+from PySide6.QtWidgets import QDockWidget, QFileDialog, QLabel, QMainWindow, QMessageBox, QProgressBar
+
+from app.engine import conventions as cv
+from app.engine import strokes as st
+from app.ui import project as pj
+from app.ui.loader import DEMO, Assets, Loader, env_flag
+from app.ui.session import Session
+from app.ui.strokes_panel import StrokesPanel
+from app.ui.tablet import PenInput
+from app.ui.viewport import Viewport
+
+AUTOSAVE_MS = 30_000
+MAX_RECENT = 8
+OVERLAY_SIZE = 1024
+AUTO_RECOVER_ENV = "WRINKLES_AUTO_RECOVER"  # tests/automation: accept the recovery offer without asking
+
+
+class MainWindow(QMainWindow):
+    """One project at a time; the session (document) is replaced when a project is opened."""
+
+    ready = Signal()  # a session is loaded and drawing works
+    load_failed = Signal(str)
+
+    def __init__(self, project: str | Path | None = None, recovery: bool = True) -> None:
+        super().__init__()
+        self.started = time.perf_counter()
+        self.ready_after: float | None = None
+        self.settings = QSettings()
+        self.session: Session | None = None
+        self.project_path: Path | None = None
+        self.recovered = False
+        self.confirm_close = not env_flag("WRINKLES_NO_DIALOGS")  # off for the self-test and automation
+        self._loader: Loader | None = None
+        self._pending: tuple[dict[str, Any], st.StrokeSet] | None = None
+        self.setWindowTitle("Wrinkle Studio")
+        self.resize(1280, 800)
+
+        self.viewport = Viewport(self)
+        self.setCentralWidget(self.viewport)
+        self.pen = PenInput(self.viewport, self)
+        self.panel = StrokesPanel(self.pen)
+        dock = QDockWidget("Strokes", self)
+        dock.setObjectName("strokes-dock")
+        dock.setWidget(self.panel)
+        dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable | QDockWidget.DockWidgetFeature.DockWidgetFloatable)
+        self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
+        self.panel.apply_brush_settings({k: self.settings.value(f"brush/{k}") for k in
+                                         ("mouse_pressure", "smoothing", "spacing_px", "mirror")
+                                         if self.settings.value(f"brush/{k}") is not None})
+        self.panel.brush_changed.connect(self._save_brush_settings)
+
+        self.pressure_label = QLabel("pressure —")
+        self.uv_label = QLabel("")
+        self.progress = QProgressBar()
+        self.progress.setRange(0, 100)
+        self.progress.setMaximumWidth(240)
+        status = self.statusBar()
+        status.addPermanentWidget(self.uv_label)
+        status.addPermanentWidget(self.pressure_label)
+        status.addPermanentWidget(self.progress)
+        self.pen.pressure_changed.connect(lambda p: self.pressure_label.setText(f"pressure {p:.2f}"))
+        self.pen.hover_uv.connect(self._show_uv)
+        self.viewport.gl_failed.connect(lambda message: self._error("OpenGL", message))
+        self._build_menus()
+
+        self.lock_file: QLockFile | None = None
+        self.recovery_file = self._claim_recovery_file() if recovery else None
+        self.autosave_timer = QTimer(self)
+        self.autosave_timer.timeout.connect(self.autosave)
+        self.autosave_timer.start(AUTOSAVE_MS)
+
+        crashed = self._crashed_sessions() if recovery else []
+        if crashed and self._offer_recovery(crashed[0]):
+            self._open(crashed[0], recovered=True)
+        elif project is not None:
+            self._open(Path(project))
+        else:
+            self._load(DEMO, DEMO, None)
+        for path in crashed:
+            self._set_aside(path)
+
+    # ---- menus ---------------------------------------------------------------------
+
+    def _action(self, menu, text: str, slot, shortcut=None, checkable: bool = False, checked: bool = False) -> QAction:
+        action = QAction(text, self)
+        if shortcut is not None:
+            action.setShortcut(QKeySequence(shortcut))
+        if checkable:
+            action.setCheckable(True)
+            action.setChecked(checked)
+            action.toggled.connect(slot)
+        else:
+            action.triggered.connect(slot)
+        menu.addAction(action)
+        return action
+
+    def _build_menus(self) -> None:
+        bar = self.menuBar()
+        file = bar.addMenu("&File")
+        self._action(file, "&Open project…", self.open_dialog, QKeySequence.StandardKey.Open)
+        self.recent_menu = file.addMenu("Open &recent")
+        self._action(file, "&Save", self.save, QKeySequence.StandardKey.Save)
+        self._action(file, "Save &as…", self.save_as, QKeySequence.StandardKey.SaveAs)
+        file.addSeparator()
+        self._action(file, "&Import stroke set…", self.import_dialog)
+        self._action(file, "&Export stroke set…", self.export_dialog)
+        file.addSeparator()
+        self._action(file, "&Quit", self.close, QKeySequence.StandardKey.Quit)
+        self._refresh_recent()
+
+        edit = bar.addMenu("&Edit")
+        self.undo_action = self._action(edit, "&Undo", self._undo, QKeySequence.StandardKey.Undo)
+        self.redo_action = self._action(edit, "&Redo", self._redo, QKeySequence.StandardKey.Redo)
+        edit.addSeparator()
+        self._action(edit, "&Delete selected strokes", lambda: self.panel.delete_selected(), QKeySequence.StandardKey.Delete)
+
+        view = bar.addMenu("&View")
+        self.result_action = self._action(view, "Show &wrinkles (result)", self.viewport.set_show_result, "Ctrl+T",
+                                          checkable=True, checked=True)
+        self.overlay_action = self._action(view, "&Template overlay", self._toggle_overlay, "Ctrl+G", checkable=True)
+        view.addSeparator()
+        self._action(view, "&Grazing light", lambda: self.viewport.set_light(100.0, 65.0), "Ctrl+1")
+        self._action(view, "&Front light", lambda: self.viewport.set_light(90.0, 20.0), "Ctrl+2")
+        self._action(view, "Reset &camera", self.viewport.reset_camera, "Ctrl+0")
+        help_menu = bar.addMenu("&Help")
+        self._action(help_menu, "&Controls", self._show_controls)
+
+    def _show_controls(self) -> None:
+        QMessageBox.information(self, "Controls", "Pen or left mouse: draw a wrinkle (pressure = scale)\n"
+                                "Pen eraser end: erase strokes\nRight drag: orbit · Middle drag: pan · Wheel: zoom\n"
+                                "Shift/Alt + left drag: move the light")
+
+    def _undo(self) -> None:
+        if self.session is not None:
+            self.session.undo.undo()
+
+    def _redo(self) -> None:
+        if self.session is not None:
+            self.session.undo.redo()
+
+    # ---- loading -------------------------------------------------------------------
+
+    def _load(self, face_ref: Any, stats_ref: str, pending: tuple[dict[str, Any], st.StrokeSet] | None) -> None:
+        """Load face and statistics in a worker; the current session stays usable meanwhile."""
+        if self._loader is not None and self._loader.isRunning():
+            self._error("Open", "another face is still loading; try again when it is ready")
+            return
+        self._pending = pending
+        self.progress.show()
+        self.progress.setValue(0)
+        self._loader = Loader(face_ref, stats_ref, self)
+        self._loader.progress.connect(self._on_progress)
+        self._loader.loaded.connect(self._on_loaded)
+        self._loader.failed.connect(self._on_failed)
+        self._loader.start()
+
+    def _on_progress(self, fraction: float, message: str) -> None:
+        self.progress.setValue(int(fraction * 100))
+        self.statusBar().showMessage(message)
+
+    def _on_failed(self, message: str) -> None:
+        self.progress.hide()
+        self.statusBar().showMessage("loading failed")
+        self._error("Open", message)
+        self.load_failed.emit(message)
+
+    def _on_loaded(self, assets: Assets) -> None:
+        doc, strokes = self._pending or ({}, st.StrokeSet())
+        settings = doc.get("settings", {})
+        session = Session(assets, gain=settings.get("gain"), parent=self)
+        if strokes.strokes:
+            session._set_all(list(strokes.strokes))
+        self._bind(session)
+        self.panel.apply_brush_settings(settings)
+        self.progress.hide()
+        self.ready_after = time.perf_counter() - self.started
+        self.statusBar().showMessage(f"ready in {self.ready_after:.1f} s — draw on the face with the pen "
+                                     "(or the left mouse button)", 8000)
+        if self.recovered:
+            session.undo.resetClean()
+            self.autosave()
+        self.ready.emit()
+
+    def _bind(self, session: Session) -> None:
+        old, self.session = self.session, session
+        if old is not None:
+            old.deleteLater()
+        self.pen.session = session
+        mesh = session.face.mesh
+        self.viewport.set_mesh(mesh.vertices, mesh.faces, mesh.uv, session.assets.normal,
+                               session.assets.tangent_u, session.assets.tangent_v)
+        self.viewport.set_maps(session.synth.input, session.synth.output)
+        session.normals_changed.connect(lambda box: self.viewport.update_result(session.synth.output, box))
+        session.committed.connect(self.autosave)
+        session.undo.cleanChanged.connect(lambda _clean: self._update_title())
+        self.panel.set_session(session)
+        if self.overlay_action.isChecked():
+            self._toggle_overlay(True)
+        self._update_title()
+
+    def _update_title(self) -> None:
+        name = self.project_path.name if self.project_path else "Untitled (demo face)"
+        modified = self.session is not None and not self.session.undo.isClean()
+        self.setWindowTitle(f"{name}{' *' if modified or self.recovered else ''} — Wrinkle Studio")
+
+    # ---- projects ------------------------------------------------------------------
+
+    def _settings_dict(self) -> dict[str, Any]:
+        return self.panel.brush_settings()
+
+    def document(self) -> dict[str, Any]:
+        return pj.project_dict(self.session, self._settings_dict())
+
+    def open_dialog(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(self, "Open project", str(self._last_dir()),
+                                              f"Wrinkle Studio projects (*{pj.PROJECT_SUFFIX});;All files (*)")
+        if path:
+            self._open(Path(path))
+
+    def _open(self, path: Path, recovered: bool = False) -> None:
+        try:
+            doc, strokes = pj.read_project(path)
+        except pj.ProjectError as exc:
+            self._error("Open project", str(exc))
+            if self.session is None:
+                self._load(DEMO, DEMO, None)
+            return
+        self.recovered = recovered
+        if not recovered:
+            self.project_path = path
+            self._add_recent(path)
+        elif isinstance(doc.get("project_path"), str):
+            self.project_path = Path(doc["project_path"])
+        self._load(doc["face"], doc["statistics"], (doc, strokes))
+
+    def save(self) -> bool:
+        if self.project_path is None:
+            return self.save_as()
+        return self.save_to(self.project_path)
+
+    def save_as(self) -> bool:
+        path, _ = QFileDialog.getSaveFileName(self, "Save project", str(self._last_dir() / f"untitled{pj.PROJECT_SUFFIX}"),
+                                              f"Wrinkle Studio projects (*{pj.PROJECT_SUFFIX})")
+        if not path:
+            return False
+        path = Path(path)
+        if path.suffix != pj.PROJECT_SUFFIX:
+            path = path.with_name(path.name + pj.PROJECT_SUFFIX)
+        return self.save_to(path)
+
+    def save_to(self, path: Path) -> bool:
+        """Save the project atomically to `path`; on failure say why and keep everything."""
+        if self.session is None:
+            return False
+        try:
+            pj.save_project(path, self.document())
+        except OSError as exc:
+            self._error("Save project", f"{path}: cannot save ({exc.strerror or exc})")
+            return False
+        self.project_path = Path(path)
+        self.recovered = False
+        self.session.undo.setClean()
+        self._add_recent(self.project_path)
+        self._update_title()
+        self.statusBar().showMessage(f"saved {path}", 4000)
+        return True
+
+    def import_dialog(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(self, "Import stroke set", str(self._last_dir()),
+                                              "Stroke sets (*.strokes.json *.json)")
+        if path:
+            self.import_strokes(Path(path))
+
+    def import_strokes(self, path: Path) -> None:
+        """Add a stroke set's strokes (moved onto this face's template placement) as one undoable edit."""
+        if self.session is None:
+            return
+        try:
+            loaded = st.load_stroke_set(path)
+            moved = st.transfer_stroke_set(loaded, st.strokes_placement(loaded), self.session.placement)
+        except (st.StrokeError, ValueError) as exc:
+            self._error("Import stroke set", str(exc))
+            return
+        taken = {s.id for s in self.session.strokes}
+        fresh = [s if s.id not in taken else s.copy(id=st.new_stroke_id()) for s in moved.strokes]
+        self.session.replace_all(self.session.strokes + fresh, f"Import {path.name}")
+
+    def export_dialog(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, "Export stroke set", str(self._last_dir() / "strokes.strokes.json"),
+                                              "Stroke sets (*.strokes.json)")
+        if path and self.session is not None:
+            try:
+                st.save_stroke_set(self.session.stroke_set(), path)
+            except OSError as exc:
+                self._error("Export stroke set", f"{path}: cannot save ({exc.strerror or exc})")
+
+    def _last_dir(self) -> Path:
+        return Path(str(self.settings.value("last_dir", str(Path.home()))))
+
+    def _add_recent(self, path: Path) -> None:
+        recent = [str(path)] + [p for p in self._recent() if p != str(path)]
+        self.settings.setValue("recent", recent[:MAX_RECENT])
+        self.settings.setValue("last_dir", str(path.parent))
+        self._refresh_recent()
+
+    def _recent(self) -> list[str]:
+        value = self.settings.value("recent", [])
+        return [value] if isinstance(value, str) else list(value or [])
+
+    def _refresh_recent(self) -> None:
+        self.recent_menu.clear()
+        for path in self._recent():
+            action = self.recent_menu.addAction(path)
+            action.triggered.connect(lambda _checked=False, p=path: self._open(Path(p)))
+        self.recent_menu.setEnabled(bool(self._recent()))
+
+    def _save_brush_settings(self) -> None:
+        for key, value in self.panel.brush_settings().items():
+            self.settings.setValue(f"brush/{key}", value)
+
+    # ---- autosave and recovery -----------------------------------------------------
+
+    def _claim_recovery_file(self) -> Path | None:
+        """This process's recovery file, guarded by a lock that dies with the process."""
+        folder = pj.data_dir()
+        self.lock_file = QLockFile(str(folder / f"recovery-{os.getpid()}.lock"))
+        self.lock_file.setStaleLockTime(0)
+        if not self.lock_file.tryLock(0):
+            return None
+        return folder / f"recovery-{os.getpid()}{pj.PROJECT_SUFFIX}"
+
+    def _crashed_sessions(self) -> list[Path]:
+        """Recovery files whose process is gone (its lock is stale), newest first."""
+        found = []
+        for path in pj.data_dir().glob(f"recovery-*{pj.PROJECT_SUFFIX}"):
+            if path == self.recovery_file:
+                continue
+            lock = QLockFile(str(path.with_suffix(".lock")))
+            lock.setStaleLockTime(0)
+            if lock.tryLock(0):
+                lock.unlock()
+                found.append(path)
+        return sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)
+
+    def _offer_recovery(self, path: Path) -> bool:
+        if env_flag(AUTO_RECOVER_ENV):
+            return True
+        try:
+            count = len(pj.read_project(path)[1].strokes)
+        except pj.ProjectError:
+            return False
+        answer = QMessageBox.question(self, "Recover drawing",
+                                      f"Wrinkle Studio did not close properly last time. Recover the {count} "
+                                      f"stroke(s) from {path.name}?",
+                                      QMessageBox.StandardButton.Yes | QMessageBox.StandardButton.No,
+                                      QMessageBox.StandardButton.Yes)
+        return answer == QMessageBox.StandardButton.Yes
+
+    def _set_aside(self, path: Path) -> None:
+        """A handled crash file is kept (renamed), never deleted: nothing drawn is lost."""
+        target = path.with_name(f"recovered-{time.strftime('%Y%m%d-%H%M%S')}-{path.name}")
+        try:
+            path.rename(target)
+        except OSError:
+            pass
+
+    def autosave(self) -> None:
+        """Write the recovery file (atomically) now."""
+        if self.session is None or self.recovery_file is None:
+            return
+        doc = self.document()
+        if self.project_path is not None:
+            doc["project_path"] = str(self.project_path)
+        try:
+            pj.save_project(self.recovery_file, doc)
+        except OSError as exc:
+            self.statusBar().showMessage(f"autosave failed: {self.recovery_file}: {exc.strerror or exc}", 8000)
+
+    def _discard_recovery(self) -> None:
+        if self.recovery_file is not None:
+            self.recovery_file.unlink(missing_ok=True)
+        if self.lock_file is not None:
+            self.lock_file.unlock()
+
+    # ---- overlay, status, errors ---------------------------------------------------
+
+    def _toggle_overlay(self, on: bool) -> None:
+        self.viewport.set_overlay(self._template_image() if on and self.session is not None else None)
+
+    def _template_image(self) -> QImage:
+        """The template grid drawn in map layout (row 0 = v 1) for the viewport overlay."""
+        image = QImage(OVERLAY_SIZE, OVERLAY_SIZE, QImage.Format.Format_ARGB32)
+        image.fill(Qt.GlobalColor.transparent)
+        vertices = self.session.placement.vertices
+        rows, cols = cv.uv_to_pixel(vertices[..., 0], vertices[..., 1], OVERLAY_SIZE)
+        painter = QPainter(image)
+        painter.setRenderHint(QPainter.RenderHint.Antialiasing)
+        painter.setPen(QPen(QColor(120, 220, 255, 200), 2.0))
+        for grid_r, grid_c in ((rows, cols), (rows.T, cols.T)):
+            for line_r, line_c in zip(grid_r, grid_c):
+                for k in range(len(line_r) - 1):
+                    painter.drawLine(int(line_c[k]), int(line_r[k]), int(line_c[k + 1]), int(line_r[k + 1]))
+        painter.end()
+        return image
+
+    def _show_uv(self, uv) -> None:
+        self.uv_label.setText("" if uv is None else f"u {uv[0]:.3f}  v {uv[1]:.3f}")
+
+    def _error(self, title: str, message: str) -> None:
+        self.statusBar().showMessage(message, 10000)
+        if not env_flag("WRINKLES_NO_DIALOGS"):
+            QMessageBox.warning(self, title, message)
+
+    # ---- closing -------------------------------------------------------------------
+
+    def closeEvent(self, event) -> None:
+        if self.session is not None and (not self.session.undo.isClean() or self.recovered) and self.confirm_close:
+            answer = QMessageBox.question(self, "Unsaved drawing", "Save the project before quitting?",
+                                          QMessageBox.StandardButton.Save | QMessageBox.StandardButton.Discard |
+                                          QMessageBox.StandardButton.Cancel)
+            if answer == QMessageBox.StandardButton.Cancel or (answer == QMessageBox.StandardButton.Save
+                                                               and not self.save()):
+                event.ignore()
+                return
+        if self._loader is not None:
+            self._loader.wait()
+        if self.session is not None:
+            self.session.undo.blockSignals(True)
+            self.session.blockSignals(True)
+        self.viewport.release_gl()
+        self._discard_recovery()
+        event.accept()

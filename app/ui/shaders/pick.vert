@@ -1,0 +1,10 @@
+#version 330 core
+// Picking pass: the mesh's UV per pixel.
+layout(location = 0) in vec3 position;
+layout(location = 4) in vec2 uv;
+uniform mat4 mvp;
+out vec2 v_uv;
+void main() {
+    v_uv = uv;
+    gl_Position = mvp * vec4(position, 1.0);
+}
