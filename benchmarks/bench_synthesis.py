@@ -137,7 +137,7 @@ def run(select: list[str]) -> Iterator[Figure]:
         reference = median_time(lambda: numpy_commit(engine, probes[0]), repeat=1)
         if wanted(names[0], select):
             yield Figure(names[0], empty * 1000, "ms", reference * 1000, target * 1000,
-                         note=f"400-px stroke, median of 5 strokes; reference: NumPy augmentation of one")
+                         note="400-px stroke, median of 5 strokes; reference: NumPy augmentation of one")
         drawn = _strokes(size, 200, seed=2, length_px=SKETCH_PX)
         t0 = time.perf_counter()
         engine.set_strokes(drawn)

@@ -6,7 +6,6 @@ normal map → height (full and delta) → exports, with timings and counts in `
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from pathlib import Path
@@ -15,18 +14,10 @@ from typing import Any, Callable
 import numpy as np
 
 from app.engine import export, height, synthesis
-from app.engine.atomic import atomic_write_text
+from app.engine.atomic import atomic_write_text, file_sha256  # noqa: F401  (re-exported for the CLI)
 from app.engine.strokes import StrokeSet, strokes_placement, transfer_stroke_set
 
 ProgressCallback = Callable[[float, str], None]
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def retarget(stroke_set: StrokeSet, placement) -> tuple[StrokeSet, bool]:

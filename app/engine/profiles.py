@@ -10,7 +10,6 @@ blended over the extended dual graph of the template (Fig. 9 right) by the calle
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 from pathlib import Path
 from typing import Callable
 
@@ -18,6 +17,7 @@ import numba
 import numpy as np
 
 from app.engine import conventions as cv
+from app.engine.atomic import file_sha256
 from app.engine.detail import iter_detail_maps
 from stats_library.statistics import WrinkleStatistics, profile_extent
 
@@ -192,31 +192,37 @@ def _bilinear(img, w, row, col):
     return top * (1.0 - fr) + bottom * fr
 
 
+@numba.njit(cache=True, inline="always")
+def _traced_line(p, theta, mask, to_centre, centre_dist, to_boundary, boundary_dist, cells, max_steps, eps):
+    """(x0, x1) of the line traced from pixel p, or (−1, −1) when it yields none."""
+    if not mask[p] or theta[p] <= eps:
+        return -1, -1
+    x0 = to_centre[p]
+    x1 = to_boundary[p]
+    if x0 < 0 or x1 < 0 or centre_dist[p] > max_steps or boundary_dist[p] > max_steps or cells[x0] < 0:
+        return -1, -1
+    return x0, x1
+
+
 @numba.njit(cache=True)
 def _group_lines(theta, mask, to_centre, centre_dist, to_boundary, boundary_dist, cells, max_steps, eps):
     """Pixels grouped by their line's center-line pixel x0: (order, offsets) of a counting sort."""
     n = theta.shape[0]
     count = np.zeros(n + 1, dtype=np.int64)
     for p in range(n):
-        if not mask[p] or theta[p] <= eps:
-            continue
-        x0 = to_centre[p]
-        x1 = to_boundary[p]
-        if x0 < 0 or x1 < 0 or centre_dist[p] > max_steps or boundary_dist[p] > max_steps or cells[x0] < 0:
-            continue
-        count[x0 + 1] += 1
+        x0, _ = _traced_line(p, theta, mask, to_centre, centre_dist, to_boundary, boundary_dist, cells,
+                             max_steps, eps)
+        if x0 >= 0:
+            count[x0 + 1] += 1
     offsets = np.cumsum(count)
     fill = offsets[:-1].copy()
     order = np.empty(offsets[-1], dtype=np.int64)
     for p in range(n):
-        if not mask[p] or theta[p] <= eps:
-            continue
-        x0 = to_centre[p]
-        x1 = to_boundary[p]
-        if x0 < 0 or x1 < 0 or centre_dist[p] > max_steps or boundary_dist[p] > max_steps or cells[x0] < 0:
-            continue
-        order[fill[x0]] = x1
-        fill[x0] += 1
+        x0, x1 = _traced_line(p, theta, mask, to_centre, centre_dist, to_boundary, boundary_dist, cells,
+                              max_steps, eps)
+        if x0 >= 0:
+            order[fill[x0]] = x1
+            fill[x0] += 1
     return order, offsets
 
 
@@ -350,12 +356,7 @@ def patch_statistics(normals: np.ndarray, mask: np.ndarray, cells: np.ndarray, c
 
 def file_source(path: str | Path) -> dict:
     """`{"file", "sha256"}` of an example file, for an entry's `source`."""
-    path = Path(path)
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return {"file": path.name, "sha256": digest.hexdigest()}
+    return {"file": Path(path).name, "sha256": file_sha256(path)}
 
 
 def filled_profiles(theta: np.ndarray, lines: np.ndarray) -> np.ndarray:
@@ -435,27 +436,6 @@ def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, exte
     if norm <= 0.0:
         return 0.0
     return total / norm
-
-
-@numba.njit(cache=True, parallel=True)
-def _lookup_map_kernel(profiles, valid, s, cell_ids, weights, dirs, radii, extent, out):
-    h, w = radii.shape
-    for i in numba.prange(h):
-        for j in range(w):
-            out[i, j] = blended_profile_value(profiles, valid, s, cell_ids[i, j], weights[i, j],
-                                              dirs[i, j, 0], dirs[i, j, 1], radii[i, j], extent)
-
-
-def lookup_map(stats: WrinkleStatistics, s: int, cell_ids: np.ndarray, weights: np.ndarray,
-               directions: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """θ^{P(y)}_s(d(y), r(y)) for every pixel of a map (radii in pixels of the statistics)."""
-    profiles = filled_profiles(stats.theta, stats.lines)
-    valid = valid_cells(stats.lines, stats.masked_cells)
-    out = np.zeros(radii.shape, dtype=np.float64)
-    _lookup_map_kernel(profiles, valid, int(s), np.ascontiguousarray(cell_ids), np.ascontiguousarray(weights),
-                       np.ascontiguousarray(directions, dtype=np.float64), np.ascontiguousarray(radii, dtype=np.float64),
-                       float(stats.extent[s]), out)
-    return out
 
 
 def extraction_cells(placement, size: int) -> np.ndarray:

@@ -14,7 +14,6 @@ import json
 import math
 import os
 import uuid
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -70,6 +69,38 @@ IDENTITY_CURVE = PressureCurve()
 def continuous_scale(pressure: np.ndarray, n_scales: int, curve: PressureCurve = IDENTITY_CURVE) -> np.ndarray:
     """`c = 1 + (m − 1)·p'`: the continuous scale a pressure asks for."""
     return 1.0 + (n_scales - 1) * curve(pressure)
+
+
+CURVE_GAP = 0.02
+"""Smallest pressure distance between neighbouring control points of an edited curve."""
+
+
+def editable_points(curve: PressureCurve, count: int = 5) -> tuple[tuple[float, float], ...]:
+    """Control points for the curve editor: the curve's own points, or (if it has fewer than
+    `count`) the curve sampled at `count` evenly spaced pressures."""
+    if len(curve.points) >= count:
+        return tuple((float(x), float(y)) for x, y in curve.points)
+    x = np.linspace(0.0, 1.0, count)
+    pts = np.asarray(curve.points, dtype=np.float64)
+    return tuple((float(a), float(b)) for a, b in zip(x, np.interp(x, pts[:, 0], pts[:, 1])))
+
+
+def move_curve_point(points: tuple[tuple[float, float], ...], index: int, x: float,
+                     y: float) -> tuple[tuple[float, float], ...]:
+    """Control point `index` dragged to (x, y), kept monotone: the end points stay at pressure 0
+    and 1, pressures stay `CURVE_GAP` apart and increasing, outputs stay non-decreasing in [0, 1]."""
+    pts = [tuple(map(float, p)) for p in points]
+    last = len(pts) - 1
+    if index == 0:
+        x = 0.0
+    elif index == last:
+        x = 1.0
+    else:
+        x = min(max(x, pts[index - 1][0] + CURVE_GAP), pts[index + 1][0] - CURVE_GAP)
+    low = pts[index - 1][1] if index > 0 else 0.0
+    high = pts[index + 1][1] if index < last else 1.0
+    pts[index] = (float(x), float(min(max(y, low), high)))
+    return tuple(pts)
 
 
 def scale_weights(pressure: np.ndarray, n_scales: int, curve: PressureCurve = IDENTITY_CURVE,

@@ -25,30 +25,21 @@ from app.engine.atomic import _fsync_dir
 from stats_library.errors import EntryExistsError, EntryNotFoundError, StoreError
 from stats_library.stores import hdf5
 from stats_library.stores.hdf5 import ENTRIES, check_entry_name, exclusive_lock, open_library
+from stats_library.stores import PathStore
 from stats_library.statistics import WrinkleStatistics
 
 SUFFIX = ".h5"
 LOCK_NAME = ".lock"
 
 
-class DirectoryStore:
+class DirectoryStore(PathStore):
     """A statistics library kept as a folder of one-entry HDF5 files; see the module docstring."""
 
     scheme = "dir"
 
     def __init__(self, path: str | os.PathLike) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self.lock_path = self.path / LOCK_NAME
-
-    def __repr__(self) -> str:
-        return f"DirectoryStore({str(self.path)!r})"
-
-    def __contains__(self, name: object) -> bool:
-        return isinstance(name, str) and name in self.list()
-
-    @property
-    def uri(self) -> str:
-        return f"{self.scheme}:{self.path}"
 
     # ---- reading ---------------------------------------------------------------------
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from app.engine.atomic import atomic_path
 from stats_library.errors import EntryExistsError, EntryNotFoundError, StoreError
+from stats_library.stores import PathStore
 from stats_library.statistics import MASKED_REGION, StatisticsError, WrinkleStatistics
 
 FORMAT = "wrinkle-stats"
@@ -54,24 +55,14 @@ def check_entry_name(name: object) -> str:
     return name
 
 
-class HDF5Store:
+class HDF5Store(PathStore):
     """A statistics library in one HDF5 file; see the module docstring for layout and safety."""
 
     scheme = "h5"
 
     def __init__(self, path: str | os.PathLike) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self.lock_path = self.path.with_name(self.path.name + ".lock")
-
-    def __repr__(self) -> str:
-        return f"HDF5Store({str(self.path)!r})"
-
-    def __contains__(self, name: object) -> bool:
-        return isinstance(name, str) and name in self.list()
-
-    @property
-    def uri(self) -> str:
-        return f"{self.scheme}:{self.path}"
 
     # ---- reading ---------------------------------------------------------------------
 
