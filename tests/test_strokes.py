@@ -108,3 +108,25 @@ def test_mirror_is_an_involution_through_the_template():
     mirrored = strokes.mirror_points(uv, placement)
     assert np.all(np.abs(mirrored[:, 0] - (1 - uv[:, 0])) < 0.02)
     np.testing.assert_allclose(strokes.mirror_points(mirrored, placement), uv, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- curve editing
+
+
+def test_editable_points_sample_a_short_curve_and_keep_a_long_one():
+    pts = strokes.editable_points(strokes.IDENTITY_CURVE, 5)
+    assert pts == ((0.0, 0.0), (0.25, 0.25), (0.5, 0.5), (0.75, 0.75), (1.0, 1.0))
+    curve = strokes.PressureCurve(((0.0, 0.0), (0.2, 0.5), (0.4, 0.6), (0.7, 0.7), (0.9, 0.8), (1.0, 1.0)))
+    assert strokes.editable_points(curve, 5) == curve.points
+
+
+def test_move_curve_point_keeps_the_curve_monotone():
+    pts = strokes.editable_points(strokes.IDENTITY_CURVE, 5)
+    moved = strokes.move_curve_point(pts, 2, 0.9, 0.1)  # past its right neighbour and below its left one
+    assert moved[2] == pytest.approx((0.75 - strokes.CURVE_GAP, 0.25))
+    ends = strokes.move_curve_point(strokes.move_curve_point(pts, 0, 0.3, 0.2), 4, 0.5, 2.0)
+    assert ends[0] == (0.0, 0.2) and ends[4] == (1.0, 1.0)
+    curve = strokes.PressureCurve(strokes.move_curve_point(pts, 1, 0.3, 0.45))
+    lut = curve.lut()
+    assert np.all(np.diff(lut) >= 0)
+    assert curve(np.array([0.3]))[0] == pytest.approx(0.45, abs=0.01)

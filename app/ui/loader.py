@@ -24,13 +24,13 @@ DEMO_SIZE = 1024
 @dataclasses.dataclass
 class Assets:
     """Everything a session needs: face maps, statistics, the mesh's per-vertex base frames
-    (normal and UV tangents the maps are relative to) and references."""
+    (normal and UV tangents the maps are relative to; None for a face with maps only) and references."""
 
     face: Any
     stats: Any
-    normal: np.ndarray
-    tangent_u: np.ndarray
-    tangent_v: np.ndarray
+    normal: np.ndarray | None
+    tangent_u: np.ndarray | None
+    tangent_v: np.ndarray | None
     face_ref: Any
     stats_ref: str
 
@@ -75,7 +75,7 @@ def _demo_stats(size: int, say: Callable[[float, str], None]):
 
 def load_assets(face_ref: Any, stats_ref: str,
                 say: Callable[[float, str], None]) -> tuple[Assets, list[Callable[[], None]]]:
-    """Face (`"demo"` or `{"path", "landmarks", "size"}`) and statistics (`"demo"` or `STORE#NAME`),
+    """Face (`"demo"` or `{"path", "landmarks", "size", "photo"}`) and statistics (`"demo"` or `STORE#NAME`),
     plus the demo-cache writes still to do (run them after the UI has what it needs)."""
     from app.engine import demo, facemaps, strokes, synthesis
     from stats_library import registry
@@ -85,17 +85,15 @@ def load_assets(face_ref: Any, stats_ref: str,
         face, face_cache = _demo_face(DEMO_SIZE, say)
     else:
         say(0.05, f"loading {Path(face_ref['path']).name}")
-        face = facemaps.load_face(face_ref["path"], face_ref.get("landmarks"), size=face_ref.get("size") or DEMO_SIZE)
-    if face.mesh is None:
-        raise ValueError(f"{face_ref}: the 3D view needs a mesh with UVs (this face has only maps)")
+        face = facemaps.load_face(face_ref["path"], face_ref.get("landmarks"), size=face_ref.get("size") or DEMO_SIZE,
+                                  photo=bool(face_ref.get("photo")))
     say(0.35, "statistics")
     if stats_ref == DEMO:
         stats, stats_store = _demo_stats(DEMO_SIZE, say)
     else:
         stats = registry.get_entry(stats_ref)
     say(0.8, "preparing synthesis")
-    mesh = face.mesh
-    normal, tangent_u, tangent_v = facemaps.vertex_frames(face)
+    normal, tangent_u, tangent_v = facemaps.vertex_frames(face) if face.mesh is not None else (None, None, None)
     warm = synthesis.Synthesizer(face.normals[:64, :64], face.mask[:64, :64], stats, face.placement)
     warm.replace(strokes.Stroke(np.array([[0.5, 0.5, 0.5], [0.55, 0.5, 0.6]]), id="warm-up"))
     writes = []
@@ -114,21 +112,40 @@ def _quietly(write: Callable[[], None]) -> None:
         pass
 
 
+class Cancelled(Exception):
+    """The load was cancelled (raised at the loader's next progress report)."""
+
+
 class Loader(QThread):
-    """Runs `load_assets` in a thread; `progress(fraction, message)`, then `loaded` or `failed`."""
+    """Runs `load_assets` in a thread; `progress(fraction, message)`, then `loaded`, `failed` or
+    (after `cancel()`, at the next step boundary) `cancelled`."""
 
     progress = Signal(float, str)
     loaded = Signal(object)
     failed = Signal(str)
+    cancelled = Signal()
 
     def __init__(self, face_ref: Any = DEMO, stats_ref: str = DEMO, parent: QObject | None = None) -> None:
         super().__init__(parent)
         self.face_ref = face_ref
         self.stats_ref = stats_ref
+        self.is_cancelled = False
+
+    def cancel(self) -> None:
+        """Ask the load to stop; its result, if it still arrives, is dropped."""
+        self.is_cancelled = True
+
+    def _say(self, fraction: float, message: str) -> None:
+        if self.is_cancelled:
+            raise Cancelled
+        self.progress.emit(fraction, message)
 
     def run(self) -> None:
         try:
-            assets, cache_writes = load_assets(self.face_ref, self.stats_ref, self.progress.emit)
+            assets, cache_writes = load_assets(self.face_ref, self.stats_ref, self._say)
+        except Cancelled:
+            self.cancelled.emit()
+            return
         except (OSError, ValueError, KeyError) as exc:
             self.failed.emit(str(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc))
             return
@@ -136,7 +153,10 @@ class Loader(QThread):
             traceback.print_exc()
             self.failed.emit(f"{type(exc).__name__}: {exc}")
             return
-        self.loaded.emit(assets)
+        if self.is_cancelled:
+            self.cancelled.emit()
+        else:
+            self.loaded.emit(assets)
         for write in cache_writes:
             _quietly(write)
 

@@ -1,7 +1,10 @@
-"""The main window (SPEC §8): viewport, strokes dock, menus, status bar, projects, autosave/recovery.
+"""The main window (SPEC §8): 3D viewport, 2D map dock, strokes dock, menus, status bar,
+projects, autosave/recovery.
 
 It appears at once on the built-in demo face; the face and default statistics load in a worker
-thread behind a progress bar, and drawing is enabled as soon as they are ready (`ready` signal).
+thread behind a progress bar with a Cancel button (the current session stays meanwhile), and
+drawing is enabled as soon as they are ready (`ready` signal). A face made from a photo is
+approximate (SPEC §2.7): the title and a status-bar label say so.
 """
 
 from __future__ import annotations
@@ -13,12 +16,22 @@ from typing import Any
 
 from PySide6.QtCore import QLockFile, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QColor, QImage, QKeySequence, QPainter, QPen
-from PySide6.QtWidgets import QDockWidget, QFileDialog, QLabel, QMainWindow, QMessageBox, QProgressBar
+from PySide6.QtWidgets import (
+    QDockWidget,
+    QFileDialog,
+    QLabel,
+    QMainWindow,
+    QMessageBox,
+    QProgressBar,
+    QPushButton,
+)
 
 from app.engine import conventions as cv
 from app.engine import strokes as st
+from app.engine.overlay import StrokeOverlay
 from app.ui import project as pj
 from app.ui.loader import DEMO, Assets, Loader, env_flag
+from app.ui.map_view import MapView
 from app.ui.session import Session
 from app.ui.strokes_panel import StrokesPanel
 from app.ui.tablet import PenInput
@@ -28,6 +41,8 @@ AUTOSAVE_MS = 30_000
 MAX_RECENT = 8
 OVERLAY_SIZE = 1024
 AUTO_RECOVER_ENV = "WRINKLES_AUTO_RECOVER"  # tests/automation: accept the recovery offer without asking
+MAP_DOCK_FRACTION = 0.3
+APPROXIMATE_TEXT = "⚠ approximate face (from a photo): shapes are estimated, not measured"
 
 
 class MainWindow(QMainWindow):
@@ -46,35 +61,58 @@ class MainWindow(QMainWindow):
         self.recovered = False
         self.confirm_close = not env_flag("WRINKLES_NO_DIALOGS")  # off for the self-test and automation
         self._loader: Loader | None = None
-        self._pending: tuple[dict[str, Any], st.StrokeSet] | None = None
+        self._cancelled: list[Loader] = []  # cancelled loads still finishing their current step
+        self._pending: dict[str, Any] = {}
+        self.overlay: StrokeOverlay | None = None
         self.setWindowTitle("Wrinkle Studio")
         self.resize(1280, 800)
 
         self.viewport = Viewport(self)
         self.setCentralWidget(self.viewport)
-        self.pen = PenInput(self.viewport, self)
+        self.pen = PenInput(self.viewport, self, passthrough=lambda x, _y: self.viewport.split_hit(x))
+        self.map_view = MapView()
+        self.map_pen = PenInput(self.map_view.canvas, self, pick=self.map_view.pick)
         self.panel = StrokesPanel(self.pen)
         dock = QDockWidget("Strokes", self)
         dock.setObjectName("strokes-dock")
         dock.setWidget(self.panel)
         dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable | QDockWidget.DockWidgetFeature.DockWidgetFloatable)
         self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
+        self.map_dock = QDockWidget("Map (2D)", self)
+        self.map_dock.setObjectName("map-dock")
+        self.map_dock.setWidget(self.map_view)
+        self.addDockWidget(Qt.DockWidgetArea.LeftDockWidgetArea, self.map_dock)
+        self.map_dock.hide()
+        self.map_dock.visibilityChanged.connect(self._map_shown)
+        self._map_sized = False
         self.panel.apply_brush_settings({k: self.settings.value(f"brush/{k}") for k in
                                          ("mouse_pressure", "smoothing", "spacing_px", "mirror")
                                          if self.settings.value(f"brush/{k}") is not None})
         self.panel.brush_changed.connect(self._save_brush_settings)
+        self.panel.brush_changed.connect(lambda: setattr(self.map_pen, "mouse_pressure", self.pen.mouse_pressure))
+        self.map_pen.mouse_pressure = self.pen.mouse_pressure
 
         self.pressure_label = QLabel("pressure —")
         self.uv_label = QLabel("")
         self.progress = QProgressBar()
         self.progress.setRange(0, 100)
         self.progress.setMaximumWidth(240)
+        self.cancel_button = QPushButton("Cancel")
+        self.cancel_button.setToolTip("Stop loading; the current face and drawing stay")
+        self.cancel_button.clicked.connect(self.cancel_loading)
+        self.cancel_button.hide()
+        self.approximate_label = QLabel(APPROXIMATE_TEXT)
+        self.approximate_label.setStyleSheet("color: #f0b050; font-weight: bold;")
+        self.approximate_label.hide()
         status = self.statusBar()
+        status.addPermanentWidget(self.approximate_label)
         status.addPermanentWidget(self.uv_label)
         status.addPermanentWidget(self.pressure_label)
         status.addPermanentWidget(self.progress)
-        self.pen.pressure_changed.connect(lambda p: self.pressure_label.setText(f"pressure {p:.2f}"))
-        self.pen.hover_uv.connect(self._show_uv)
+        status.addPermanentWidget(self.cancel_button)
+        for pen in (self.pen, self.map_pen):
+            pen.pressure_changed.connect(lambda p: self.pressure_label.setText(f"pressure {p:.2f}"))
+            pen.hover_uv.connect(self._show_uv)
         self.viewport.gl_failed.connect(lambda message: self._error("OpenGL", message))
         self._build_menus()
 
@@ -132,7 +170,16 @@ class MainWindow(QMainWindow):
         view = bar.addMenu("&View")
         self.result_action = self._action(view, "Show &wrinkles (result)", self.viewport.set_show_result, "Ctrl+T",
                                           checkable=True, checked=True)
+        self.split_action = self._action(view, "&Split A/B view (original | result)", self._toggle_split, "Ctrl+D",
+                                         checkable=True)
+        self.strokes_action = self._action(view, "&Stroke overlay (colour = thickness)", self.viewport.set_show_strokes,
+                                           "Ctrl+K", checkable=True, checked=True)
         self.overlay_action = self._action(view, "&Template overlay", self._toggle_overlay, "Ctrl+G", checkable=True)
+        self.map_action = self.map_dock.toggleViewAction()
+        self.map_action.setText("2D &map view")
+        self.map_action.setShortcut(QKeySequence("Ctrl+M"))
+        self.map_action.toggled.connect(self.map_dock.setVisible)  # setChecked() shows it too, not only a click
+        view.addAction(self.map_action)
         view.addSeparator()
         self._action(view, "&Grazing light", lambda: self.viewport.set_light(100.0, 65.0), "Ctrl+1")
         self._action(view, "&Front light", lambda: self.viewport.set_light(90.0, 20.0), "Ctrl+2")
@@ -143,7 +190,8 @@ class MainWindow(QMainWindow):
     def _show_controls(self) -> None:
         QMessageBox.information(self, "Controls", "Pen or left mouse: draw a wrinkle (pressure = scale)\n"
                                 "Pen eraser end: erase strokes\nRight drag: orbit · Middle drag: pan · Wheel: zoom\n"
-                                "Shift/Alt + left drag: move the light")
+                                "Shift/Alt + left drag: move the light\nSplit view: drag the divider\n"
+                                "2D map view: draw with the pen or left mouse, wheel zooms, right drag scales")
 
     def _undo(self) -> None:
         if self.session is not None:
@@ -155,39 +203,75 @@ class MainWindow(QMainWindow):
 
     # ---- loading -------------------------------------------------------------------
 
-    def _load(self, face_ref: Any, stats_ref: str, pending: tuple[dict[str, Any], st.StrokeSet] | None) -> None:
-        """Load face and statistics in a worker; the current session stays usable meanwhile."""
-        if self._loader is not None and self._loader.isRunning():
-            self._error("Open", "another face is still loading; try again when it is ready")
+    @property
+    def loading(self) -> bool:
+        return self._loader is not None
+
+    def _load(self, face_ref: Any, stats_ref: str, pending: dict[str, Any] | None) -> None:
+        """Load face and statistics in a worker; the current session stays usable meanwhile.
+
+        `pending` holds what to apply once loaded: `doc`, `strokes`, `path`, `recovered`."""
+        if self._loader is not None:
+            self._error("Open", "another face is still loading; cancel it or try again when it is ready")
             return
-        self._pending = pending
+        self._pending = pending or {}
         self.progress.show()
+        self.cancel_button.show()
         self.progress.setValue(0)
-        self._loader = Loader(face_ref, stats_ref, self)
-        self._loader.progress.connect(self._on_progress)
-        self._loader.loaded.connect(self._on_loaded)
-        self._loader.failed.connect(self._on_failed)
-        self._loader.start()
+        loader = self._loader = Loader(face_ref, stats_ref, self)
+        loader.progress.connect(lambda fraction, message: loader is self._loader and self._on_progress(fraction, message))
+        loader.loaded.connect(lambda assets: loader is self._loader and self._on_loaded(assets))
+        loader.failed.connect(lambda message: loader is self._loader and self._on_failed(message))
+        loader.finished.connect(lambda: self._forget(loader))
+        loader.start()
+
+    def cancel_loading(self) -> None:
+        """Stop the load in progress; the current session (if any) is left exactly as it was."""
+        loader, self._loader = self._loader, None
+        if loader is None:
+            return
+        loader.cancel()
+        if loader.isRunning():
+            self._cancelled.append(loader)
+        self._pending = {}
+        self._loading_done()
+        self.statusBar().showMessage("loading cancelled" + ("" if self.session else " — open a project to start"), 8000)
+        if self.session is None:
+            self.load_failed.emit("loading cancelled")
+
+    def _forget(self, loader: Loader) -> None:
+        if loader in self._cancelled:
+            self._cancelled.remove(loader)
+        loader.deleteLater()
+
+    def _loading_done(self) -> None:
+        self.progress.hide()
+        self.cancel_button.hide()
 
     def _on_progress(self, fraction: float, message: str) -> None:
         self.progress.setValue(int(fraction * 100))
         self.statusBar().showMessage(message)
 
     def _on_failed(self, message: str) -> None:
-        self.progress.hide()
+        self._loader = None
+        self._loading_done()
         self.statusBar().showMessage("loading failed")
         self._error("Open", message)
         self.load_failed.emit(message)
 
     def _on_loaded(self, assets: Assets) -> None:
-        doc, strokes = self._pending or ({}, st.StrokeSet())
-        settings = doc.get("settings", {})
-        session = Session(assets, gain=settings.get("gain"), parent=self)
+        self._loader = None
+        pending, self._pending = self._pending, {}
+        settings = pending.get("doc", {}).get("settings", {})
+        strokes = pending.get("strokes") or st.StrokeSet()
+        if "path" in pending:
+            self.project_path, self.recovered = pending["path"], pending.get("recovered", False)
+        session = Session(assets, gain=settings.get("gain"), curve=self._saved_curve(settings), parent=self)
         if strokes.strokes:
             session._set_all(list(strokes.strokes))
         self._bind(session)
         self.panel.apply_brush_settings(settings)
-        self.progress.hide()
+        self._loading_done()
         self.ready_after = time.perf_counter() - self.started
         self.statusBar().showMessage(f"ready in {self.ready_after:.1f} s — draw on the face with the pen "
                                      "(or the left mouse button)", 8000)
@@ -196,16 +280,38 @@ class MainWindow(QMainWindow):
             self.autosave()
         self.ready.emit()
 
+    def _saved_curve(self, settings: dict[str, Any]) -> st.PressureCurve | None:
+        points = settings.get("pressure_curve")
+        if points is None:
+            return None
+        try:
+            return st.PressureCurve(tuple((float(x), float(y)) for x, y in points))
+        except (TypeError, ValueError) as exc:
+            self._error("Open project", f"{self.project_path or 'project'}: pressure curve ignored ({exc})")
+            return None
+
     def _bind(self, session: Session) -> None:
         old, self.session = self.session, session
         if old is not None:
             old.deleteLater()
-        self.pen.session = session
+        self.pen.session = self.map_pen.session = session
         mesh = session.face.mesh
-        self.viewport.set_mesh(mesh.vertices, mesh.faces, mesh.uv, session.assets.normal,
-                               session.assets.tangent_u, session.assets.tangent_v)
+        if mesh is None:
+            self.viewport.clear_mesh()
+            self.map_dock.show()
+        else:
+            self.viewport.set_mesh(mesh.vertices, mesh.faces, mesh.uv, session.assets.normal,
+                                   session.assets.tangent_u, session.assets.tangent_v)
         self.viewport.set_maps(session.synth.input, session.synth.output)
-        session.normals_changed.connect(lambda box: self.viewport.update_result(session.synth.output, box))
+        self.overlay = StrokeOverlay(session.size, session.synth.n_scales, session.placement, session.synth.curve)
+        self.overlay.sync(session.strokes)
+        self.viewport.set_stroke_overlay(self.overlay.image)
+        self.map_view.set_map(session.synth.output)
+        self.map_view.set_overlay(self.overlay.image)
+        self.map_view.set_template(session.placement.vertices)
+        session.normals_changed.connect(lambda box: self._normals_changed(session, box))
+        session.strokes_changed.connect(self._sync_overlay)
+        session.live_changed.connect(self._sync_overlay)
         session.committed.connect(self.autosave)
         session.undo.cleanChanged.connect(lambda _clean: self._update_title())
         self.panel.set_session(session)
@@ -213,15 +319,54 @@ class MainWindow(QMainWindow):
             self._toggle_overlay(True)
         self._update_title()
 
+    def _normals_changed(self, session: Session, box) -> None:
+        self.viewport.update_result(session.synth.output, box)
+        if self.map_dock.isVisible():
+            self.map_view.update_map(box)
+
+    def _map_shown(self, visible: bool) -> None:
+        if visible and not self._map_sized:
+            self._map_sized = True
+            self.resizeDocks([self.map_dock], [int(self.width() * MAP_DOCK_FRACTION)], Qt.Orientation.Horizontal)
+        if visible and self.session is not None:
+            self.map_view.set_map(self.session.synth.output)
+
+    def _sync_overlay(self) -> None:
+        """Redraw the changed part of the stroke overlay (committed strokes and the one being drawn)."""
+        session = self.session
+        if session is None or self.overlay is None:
+            return
+        strokes = session.strokes + ([session.live] if session.live is not None else [])
+        if self.overlay.curve != session.synth.curve:
+            box = self.overlay.set_curve(session.synth.curve) or (0, session.size, 0, session.size)
+        else:
+            box = self.overlay.sync(strokes)
+        if box is not None:
+            self.viewport.update_stroke_overlay(self.overlay.image, box)
+            self.map_view.set_overlay(self.overlay.image)
+
+    def _toggle_split(self, on: bool) -> None:
+        self.viewport.set_split(0.5 if on else None)
+
+    @property
+    def approximate(self) -> bool:
+        """Whether the open face is approximate (made from a photo, SPEC §2.7)."""
+        return self.session is not None and bool(getattr(self.session.face, "approximate", False))
+
     def _update_title(self) -> None:
+        """Title (project name, modified mark, approximate-face note) and the approximate-face labels."""
         name = self.project_path.name if self.project_path else "Untitled (demo face)"
         modified = self.session is not None and not self.session.undo.isClean()
-        self.setWindowTitle(f"{name}{' *' if modified or self.recovered else ''} — Wrinkle Studio")
+        self.setWindowTitle(f"{name}{' *' if modified or self.recovered else ''}"
+                            f"{' [approximate face]' if self.approximate else ''} — Wrinkle Studio")
+        self.approximate_label.setVisible(self.approximate)
+        self.map_view.notice.setText("approximate face (photo)" if self.approximate else "")
 
     # ---- projects ------------------------------------------------------------------
 
     def _settings_dict(self) -> dict[str, Any]:
-        return self.panel.brush_settings()
+        curve = [[x, y] for x, y in self.session.synth.curve.points]
+        return {**self.panel.brush_settings(), "pressure_curve": curve}
 
     def document(self) -> dict[str, Any]:
         return pj.project_dict(self.session, self._settings_dict())
@@ -240,13 +385,13 @@ class MainWindow(QMainWindow):
             if self.session is None:
                 self._load(DEMO, DEMO, None)
             return
-        self.recovered = recovered
         if not recovered:
-            self.project_path = path
             self._add_recent(path)
-        elif isinstance(doc.get("project_path"), str):
-            self.project_path = Path(doc["project_path"])
-        self._load(doc["face"], doc["statistics"], (doc, strokes))
+            target = path
+        else:
+            target = Path(doc["project_path"]) if isinstance(doc.get("project_path"), str) else self.project_path
+        self._load(doc["face"], doc["statistics"],
+                   {"doc": doc, "strokes": strokes, "path": target, "recovered": recovered})
 
     def save(self) -> bool:
         if self.project_path is None:
@@ -437,8 +582,10 @@ class MainWindow(QMainWindow):
                                                                and not self.save()):
                 event.ignore()
                 return
-        if self._loader is not None:
-            self._loader.wait()
+        for loader in [self._loader, *self._cancelled]:
+            if loader is not None:
+                loader.cancel()
+                loader.wait()
         if self.session is not None:
             self.session.undo.blockSignals(True)
             self.session.blockSignals(True)

@@ -29,8 +29,10 @@ class Session(QObject):
     normals_changed = Signal(object)  # Change.box of the texels to re-upload
     strokes_changed = Signal()
     committed = Signal()  # an undoable edit happened, was undone or redone (autosave hook)
+    live_changed = Signal()  # the in-progress stroke (`live`) grew, or ended
 
-    def __init__(self, assets: Assets, gain: float | None = None, parent: QObject | None = None) -> None:
+    def __init__(self, assets: Assets, gain: float | None = None, curve: st.PressureCurve | None = None,
+                 parent: QObject | None = None) -> None:
         super().__init__(parent)
         from app.engine.demo import suggested_gain
 
@@ -39,7 +41,8 @@ class Session(QObject):
         self.placement = assets.face.placement
         self.default_gain = suggested_gain(assets.stats)
         self.synth = Synthesizer(self.face.normals, self.face.mask, assets.stats, self.placement,
-                                 gain=self.default_gain if gain is None else gain)
+                                 gain=self.default_gain if gain is None else gain,
+                                 curve=curve or st.IDENTITY_CURVE)
         self.strokes: list[st.Stroke] = []
         self.undo = QUndoStack(self)
         self.undo.indexChanged.connect(lambda _index: self.committed.emit())
@@ -47,6 +50,7 @@ class Session(QObject):
         self.spacing_px = 1.0
         self.mirror = False
         self.preview_times: deque[float] = deque(maxlen=1000)
+        self.live: st.Stroke | None = None  # the in-progress stroke as last synthesized
         self._builder: st.StrokeBuilder | None = None
         self._live_id: str | None = None
         self._brush: dict[str, Any] = {}
@@ -105,12 +109,14 @@ class Session(QObject):
         start = time.perf_counter()
         threads = numba.get_num_threads()
         numba.set_num_threads(1)  # a tail update is small; two threads fight the GL renderer for 2 cores
+        self.live = self._builder.stroke(self._live_id, self._brush)
         try:
-            change = self.synth.replace(self._builder.stroke(self._live_id, self._brush))
+            change = self.synth.replace(self.live)
         finally:
             numba.set_num_threads(threads)
         self.preview_times.append(time.perf_counter() - start)
         self.normals_changed.emit(change.box)
+        self.live_changed.emit()
 
     def end_stroke(self) -> st.Stroke | None:
         """Commit the stroke in progress as an undoable edit; returns it (None if it had no points)."""
@@ -119,10 +125,13 @@ class Session(QObject):
             return None
         self._timer.stop()
         builder.finish()
+        self._dirty = False
+        was_live, self.live = self.live is not None, None
         if len(builder) == 0:
+            if was_live:
+                self.live_changed.emit()
             return None
         stroke = builder.stroke(self._live_id, self._brush)
-        self._dirty = False
         self.undo.push(AddStroke(self, stroke))
         return stroke
 
@@ -149,6 +158,11 @@ class Session(QObject):
     def set_gain(self, gain: float) -> None:
         if abs(gain - self.synth.gain) > 1e-12:
             self.undo.push(SetGain(self, self.synth.gain, gain))
+
+    def set_curve(self, curve: st.PressureCurve) -> None:
+        """The pressure curve (pressure → scale) of every stroke, as an undoable edit."""
+        if curve != self.synth.curve:
+            self.undo.push(SetCurve(self, self.synth.curve, curve))
 
     def replace_all(self, new: list[st.Stroke], label: str) -> None:
         """Replace every stroke (import, recovery) as one undoable edit."""
@@ -181,6 +195,9 @@ class Session(QObject):
 
     def _set_gain(self, gain: float) -> None:
         self._apply(self.synth.set_parameters(gain=gain))
+
+    def _set_curve(self, curve: st.PressureCurve) -> None:
+        self._apply(self.synth.set_parameters(curve=curve))
 
 
 class AddStroke(QUndoCommand):
@@ -258,3 +275,15 @@ class SetGain(QUndoCommand):
 
     def undo(self) -> None:
         self.session._set_gain(self.old)
+
+
+class SetCurve(QUndoCommand):
+    def __init__(self, session: Session, old: st.PressureCurve, new: st.PressureCurve) -> None:
+        super().__init__("Change pressure curve")
+        self.session, self.old, self.new = session, old, new
+
+    def redo(self) -> None:
+        self.session._set_curve(self.new)
+
+    def undo(self) -> None:
+        self.session._set_curve(self.old)

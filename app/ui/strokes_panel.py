@@ -1,10 +1,26 @@
-"""The Strokes dock: list, select, hide, delete, per-stroke gain, global gain, brush settings."""
+"""The Strokes dock: list, select, hide, delete, per-stroke gain, global gain, brush settings,
+pressure curve."""
 
 from __future__ import annotations
 
 from PySide6.QtCore import Qt, Signal
-from PySide6.QtWidgets import (QCheckBox, QDoubleSpinBox, QFormLayout, QGroupBox, QHBoxLayout, QLabel, QListWidget,
-                               QListWidgetItem, QPushButton, QSlider, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QDoubleSpinBox,
+    QFormLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSlider,
+    QVBoxLayout,
+    QWidget,
+)
+
+from app.engine.strokes import IDENTITY_CURVE, PressureCurve
+from app.ui.curve_editor import CurveEditor
 
 GAIN_STEPS = 300  # the global gain slider runs from 0 to 3 × the suggested gain
 
@@ -41,10 +57,15 @@ class StrokesPanel(QWidget):
         self.spacing.setValue(1.0)
         self.spacing.setToolTip("Smallest distance between stroke points, in texels of the map")
         self.mirror = QCheckBox("Mirror about the face's midline")
+        self.curve = CurveEditor()
+        self.curve_reset = QPushButton("Linear")
+        self.curve_reset.setToolTip("Reset the pressure curve to linear")
         form.addRow("Mouse thickness", self.thickness)
         form.addRow("Smoothing", self.smoothing)
         form.addRow("Spacing", self.spacing)
         form.addRow(self.mirror)
+        form.addRow("Pressure curve", self.curve_reset)
+        form.addRow(self.curve)
         layout.addWidget(brush)
 
         strokes = QGroupBox("Strokes")
@@ -81,6 +102,8 @@ class StrokesPanel(QWidget):
         self.delete_button.clicked.connect(self.delete_selected)
         self.stroke_gain.editingFinished.connect(self._stroke_gain_edited)
         self.gain.valueChanged.connect(self._gain_moved)
+        self.curve.edited.connect(lambda points: self.session.set_curve(PressureCurve(points)))
+        self.curve_reset.clicked.connect(lambda: self.session.set_curve(IDENTITY_CURVE))
         self.setEnabled(False)
 
     # ---- binding -------------------------------------------------------------------
@@ -135,6 +158,7 @@ class StrokesPanel(QWidget):
         gain = self.session.synth.gain
         self.gain.setValue(round(gain / max(self.session.default_gain, 1e-9) * GAIN_STEPS / 3))
         self.gain_label.setText(f"{gain:.1f}")
+        self.curve.set_curve(self.session.synth.curve)
         self._syncing = False
         self._selection_changed()
 

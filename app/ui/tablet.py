@@ -10,6 +10,7 @@ pressure (the "thickness" setting). Modified or right/middle drags go to the vie
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 from PySide6.QtCore import QEvent, QObject, Qt, Signal
 from PySide6.QtGui import QInputDevice, QMouseEvent, QPointingDevice, QTabletEvent
@@ -19,21 +20,28 @@ MOUSE_EVENTS = {QEvent.Type.MouseButtonPress, QEvent.Type.MouseMove, QEvent.Type
 
 
 class PenInput(QObject):
-    """Routes drawing input from the viewport to the current session."""
+    """Routes drawing input from a widget (the 3D viewport or the 2D map view) to the current session.
+
+    `pick(x, y)` maps a widget point to UV (None off the face); a left mouse press where
+    `passthrough(x, y)` is true (the split view's divider) is left to the widget."""
 
     pressure_changed = Signal(float)  # live pen pressure (for the status bar / tablet test)
     hover_uv = Signal(object)  # (u, v) under the pointer or None
 
-    def __init__(self, viewport, parent: QObject | None = None) -> None:
+    def __init__(self, widget, parent: QObject | None = None,
+                 pick: Callable[[float, float], tuple[float, float] | None] | None = None,
+                 passthrough: Callable[[float, float], bool] | None = None) -> None:
         super().__init__(parent)
-        self.viewport = viewport
+        self.widget = widget
+        self.pick = pick or widget.pick
+        self.passthrough = passthrough
         self.session = None
         self.mouse_pressure = 0.5
         self.pen_down = False
         self.erasing = False
         self.mouse_down = False
         self._t0 = time.perf_counter()
-        viewport.installEventFilter(self)
+        widget.installEventFilter(self)
 
     def eventFilter(self, watched: QObject, event: QEvent) -> bool:
         kind = event.type()
@@ -62,7 +70,7 @@ class PenInput(QObject):
             else:
                 self._sample(pos.x(), pos.y(), pressure, (event.xTilt(), event.yTilt()))
         elif kind == QEvent.Type.TabletMove:
-            self.hover_uv.emit(self.viewport.pick(event.position().x(), event.position().y()))
+            self.hover_uv.emit(self.pick(event.position().x(), event.position().y()))
         if kind == QEvent.Type.TabletRelease:
             self.pen_down = False
             if self.session is not None and not self.erasing:
@@ -80,11 +88,13 @@ class PenInput(QObject):
         if kind == QEvent.Type.MouseButtonPress:
             if event.button() != Qt.MouseButton.LeftButton or not plain_left or self.session is None:
                 return False
+            if self.passthrough is not None and self.passthrough(event.position().x(), event.position().y()):
+                return False
             self.mouse_down = True
             self.session.begin_stroke()
         if not self.mouse_down:
             if kind == QEvent.Type.MouseMove:
-                self.hover_uv.emit(self.viewport.pick(event.position().x(), event.position().y()))
+                self.hover_uv.emit(self.pick(event.position().x(), event.position().y()))
             return False
         if kind == QEvent.Type.MouseButtonRelease:
             if event.button() == Qt.MouseButton.LeftButton:
@@ -98,7 +108,7 @@ class PenInput(QObject):
     # ---- shared --------------------------------------------------------------------
 
     def _sample(self, x: float, y: float, pressure: float, tilt: tuple[float, float]) -> None:
-        uv = self.viewport.pick(x, y)
+        uv = self.pick(x, y)
         self.hover_uv.emit(uv)
         if uv is None:
             if self.session.drawing:
@@ -107,6 +117,6 @@ class PenInput(QObject):
         self.session.extend_stroke(uv[0], uv[1], pressure, tilt, time.perf_counter() - self._t0)
 
     def _erase(self, x: float, y: float) -> None:
-        uv = self.viewport.pick(x, y)
+        uv = self.pick(x, y)
         if uv is not None:
             self.session.erase_at(*uv)

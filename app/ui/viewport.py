@@ -2,8 +2,10 @@
 
 Input for drawing is handled by `tablet.PenInput` (an event filter); this widget only owns the
 camera (right-drag orbit, middle-drag pan, wheel zoom), the light (Shift- or Alt-drag) and the
-GL resources. The result texture is updated by sub-rectangle (`update_result(output, box)`), and
-`pick(x, y)` reads the UV under a widget point from an offscreen float framebuffer.
+GL resources. The result texture and the stroke overlay are updated by sub-rectangle
+(`update_result(output, box)`, `update_stroke_overlay(image, box)`); the split A/B view shows
+the original map left of a draggable divider and the result right of it; `pick(x, y)` reads
+the UV under a widget point from an offscreen float framebuffer.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ ATTRIBUTES = ((0, 0, 3), (1, 3, 3), (2, 6, 3), (3, 9, 3), (4, 12, 2))  # locatio
 SKIN = (0.72, 0.52, 0.44)
 BACKGROUND_TOP = (0.20, 0.21, 0.24)
 BACKGROUND_BOTTOM = (0.07, 0.07, 0.08)
+SPLIT_GRAB_PX = 6.0  # a left press this close to the split divider drags it
 
 
 def gl_format() -> QSurfaceFormat:
@@ -94,6 +97,8 @@ class Viewport(QOpenGLWidget):
         self.light_polar = 65.0  # degrees from the view axis: large = grazing
         self.show_result = True
         self.show_overlay = False
+        self.show_strokes = True
+        self.split: float | None = None  # divider position as a fraction of the width; None = no split
         self.frame_times: deque[float] = deque(maxlen=240)
         self.ready = False
         self._gl = None
@@ -102,11 +107,12 @@ class Viewport(QOpenGLWidget):
         self._mesh_uploaded = False
         self._pending_maps: dict[str, np.ndarray] = {}
         self._pending_overlay: QImage | None = None
+        self._pending_strokes: np.ndarray | None = None
         self._textures: dict[str, QOpenGLTexture] = {}
         self._pick_fbo: QOpenGLFramebufferObject | None = None
         self._pick_dirty = True
         self._pick_image: np.ndarray | None = None  # the UV pass read back once per camera change
-        self._drag: tuple[Qt.MouseButton, QPointF, bool] | None = None
+        self._drag: tuple[Qt.MouseButton, QPointF, bool | str] | None = None  # button, last point, light/"split"
 
     # ---- content -------------------------------------------------------------------
 
@@ -117,6 +123,14 @@ class Viewport(QOpenGLWidget):
         # unindexed triangles: PySide6's glDrawElements cannot take a buffer offset
         self._mesh_data = np.ascontiguousarray(data[np.asarray(faces).reshape(-1)], dtype=np.float32)
         self._vertex_count = len(self._mesh_data)
+        self._mesh_uploaded = False
+        self._pick_dirty = True
+        self.update()
+
+    def clear_mesh(self) -> None:
+        """Show no mesh (a face with maps only: it is drawn on in the 2D map view)."""
+        self._mesh_data = None
+        self._vertex_count = 0
         self._mesh_uploaded = False
         self._pick_dirty = True
         self.update()
@@ -146,6 +160,38 @@ class Viewport(QOpenGLWidget):
         if image is not None:
             self._pending_overlay = image.convertToFormat(QImage.Format.Format_RGBA8888)
         self.update()
+
+    def set_stroke_overlay(self, image: np.ndarray) -> None:
+        """The whole stroke overlay, RGBA uint8 `(N, N, 4)` in map layout."""
+        self._pending_strokes = image
+        self.update()
+
+    def update_stroke_overlay(self, image: np.ndarray, box: tuple[int, int, int, int] | None) -> None:
+        """Upload the sub-rectangle `box = (r0, r1, c0, c1)` of the stroke overlay."""
+        if box is None:
+            return
+        tex = self._textures.get("strokes")
+        if tex is None or self._pending_strokes is not None or tex.width() != image.shape[1]:
+            self._pending_strokes = image
+        else:
+            r0, r1, c0, c1 = box
+            self.makeCurrent()
+            _upload_rgba(tex, image[r0:r1, c0:c1], c0, r0)
+            self.doneCurrent()
+        self.update()
+
+    def set_show_strokes(self, on: bool) -> None:
+        self.show_strokes = bool(on)
+        self.update()
+
+    def set_split(self, fraction: float | None) -> None:
+        """Split A/B view: original left of `fraction` of the width, result right of it; None = off."""
+        self.split = None if fraction is None else min(max(float(fraction), 0.0), 1.0)
+        self.update()
+
+    def split_hit(self, x: float) -> bool:
+        """Whether widget x (logical pixels) is on the split divider."""
+        return self.split is not None and abs(x - self.split * self.width()) <= SPLIT_GRAB_PX
 
     def set_show_result(self, on: bool) -> None:
         """Show the result (True) or the original normal map (False)."""
@@ -273,18 +319,30 @@ class Viewport(QOpenGLWidget):
         self._pending_maps = {}
         if self._pending_overlay is not None:
             image = self._pending_overlay
-            tex = self._textures.pop("overlay", None)
-            if tex is not None:
-                tex.destroy()
-            tex = QOpenGLTexture(QOpenGLTexture.Target.Target2D)
-            tex.setSize(image.width(), image.height())
-            tex.setFormat(QOpenGLTexture.TextureFormat.RGBA8_UNorm)
-            tex.setMinMagFilters(QOpenGLTexture.Filter.Linear, QOpenGLTexture.Filter.Linear)
-            tex.setWrapMode(QOpenGLTexture.WrapMode.ClampToEdge)
-            tex.allocateStorage(QOpenGLTexture.PixelFormat.RGBA, QOpenGLTexture.PixelType.UInt8)
-            tex.setData(QOpenGLTexture.PixelFormat.RGBA, QOpenGLTexture.PixelType.UInt8, bytes(image.constBits()))
-            self._textures["overlay"] = tex
+            self._textures["overlay"] = self._rgba_texture("overlay", image.width(), image.height())
+            self._textures["overlay"].setData(QOpenGLTexture.PixelFormat.RGBA, QOpenGLTexture.PixelType.UInt8,
+                                              bytes(image.constBits()))
             self._pending_overlay = None
+        if self._pending_strokes is not None:
+            image = self._pending_strokes
+            tex = self._textures.get("strokes")
+            if tex is None or tex.width() != image.shape[1]:
+                tex = self._textures["strokes"] = self._rgba_texture("strokes", image.shape[1], image.shape[0])
+            _upload_rgba(tex, image, 0, 0)
+            self._pending_strokes = None
+
+    def _rgba_texture(self, name: str, width: int, height: int) -> QOpenGLTexture:
+        """A fresh RGBA8 texture (replacing any texture `name`)."""
+        old = self._textures.pop(name, None)
+        if old is not None:
+            old.destroy()
+        tex = QOpenGLTexture(QOpenGLTexture.Target.Target2D)
+        tex.setSize(width, height)
+        tex.setFormat(QOpenGLTexture.TextureFormat.RGBA8_UNorm)
+        tex.setMinMagFilters(QOpenGLTexture.Filter.Linear, QOpenGLTexture.Filter.Linear)
+        tex.setWrapMode(QOpenGLTexture.WrapMode.ClampToEdge)
+        tex.allocateStorage(QOpenGLTexture.PixelFormat.RGBA, QOpenGLTexture.PixelType.UInt8)
+        return tex
 
     def _matrices(self, w: int, h: int) -> tuple[QMatrix4x4, QMatrix4x4]:
         view = self.camera.view()
@@ -301,25 +359,32 @@ class Viewport(QOpenGLWidget):
         gl.glViewport(0, 0, w, h)
         gl.glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT)
         gl.glDisable(GL_DEPTH_TEST)
+        split_x = -1.0 if self.split is None else self.split * w
         self._background.bind()
-        _uniforms(self._background, top=QVector3D(*BACKGROUND_TOP), bottom=QVector3D(*BACKGROUND_BOTTOM))
+        _uniforms(self._background, top=QVector3D(*BACKGROUND_TOP), bottom=QVector3D(*BACKGROUND_BOTTOM),
+                  split_x=split_x)
         self._empty_vao.bind()
         gl.glDrawArrays(GL_TRIANGLES, 0, 3)
         self._empty_vao.release()
         self._background.release()
-        texture = self._textures.get("result" if self.show_result else "original")
-        if self._mesh_uploaded and texture is not None:
+        texture = self._textures.get("result" if self.show_result or self.split is not None else "original")
+        original = self._textures.get("original")
+        if self._mesh_uploaded and texture is not None and original is not None:
             gl.glEnable(GL_DEPTH_TEST)
             mvp, model_view = self._matrices(w, h)
             program = self._face
             program.bind()
             overlay = self._textures.get("overlay")
+            strokes = self._textures.get("strokes")
             _uniforms(program, mvp=mvp, model_view=model_view, light_dir=self.light_vector(),
                       albedo=QVector3D(*SKIN), ambient=0.22, show_overlay=bool(self.show_overlay and overlay),
-                      normal_map=0, overlay=1)
+                      show_strokes=bool(self.show_strokes and strokes), split_x=split_x,
+                      normal_map=0, overlay=1, original_map=2, stroke_overlay=3)
             texture.bind(0)
-            if overlay is not None:
-                overlay.bind(1)
+            original.bind(2)
+            for unit, tex in ((1, overlay), (3, strokes)):
+                if tex is not None:
+                    tex.bind(unit)
             self._vao.bind()
             gl.glDrawArrays(GL_TRIANGLES, 0, self._vertex_count)
             self._vao.release()
@@ -355,8 +420,12 @@ class Viewport(QOpenGLWidget):
         self.update()
 
     def mousePressEvent(self, event: QMouseEvent) -> None:
-        light = event.button() == Qt.MouseButton.LeftButton and bool(
-            event.modifiers() & (Qt.KeyboardModifier.ShiftModifier | Qt.KeyboardModifier.AltModifier))
+        left = event.button() == Qt.MouseButton.LeftButton
+        if left and self.split_hit(event.position().x()):
+            self._drag = (event.button(), event.position(), "split")
+            event.accept()
+            return
+        light = left and bool(event.modifiers() & (Qt.KeyboardModifier.ShiftModifier | Qt.KeyboardModifier.AltModifier))
         if event.button() in (Qt.MouseButton.RightButton, Qt.MouseButton.MiddleButton) or light:
             self._drag = (event.button(), event.position(), light)
             event.accept()
@@ -370,7 +439,9 @@ class Viewport(QOpenGLWidget):
         button, last, light = self._drag
         delta = event.position() - last
         self._drag = (button, event.position(), light)
-        if light:
+        if light == "split":
+            self.set_split(event.position().x() / max(self.width(), 1))
+        elif light:
             self.set_light(self.light_azimuth - 0.5 * delta.x(), self.light_polar + 0.3 * delta.y())
         elif button == Qt.MouseButton.RightButton:
             self.camera.yaw += 0.4 * delta.x()
@@ -425,3 +496,10 @@ def _upload(tex: QOpenGLTexture, block: np.ndarray, x: int, y: int) -> None:
     data = np.ascontiguousarray(block, dtype=np.float32)
     h, w = data.shape[:2]
     tex.setData(x, y, 0, w, h, 1, QOpenGLTexture.PixelFormat.RGB, QOpenGLTexture.PixelType.Float32, data.tobytes())
+
+
+def _upload_rgba(tex: QOpenGLTexture, block: np.ndarray, x: int, y: int) -> None:
+    """Copy an `(h, w, 4)` uint8 block into an RGBA8 texture at texel (x, y)."""
+    data = np.ascontiguousarray(block, dtype=np.uint8)
+    h, w = data.shape[:2]
+    tex.setData(x, y, 0, w, h, 1, QOpenGLTexture.PixelFormat.RGBA, QOpenGLTexture.PixelType.UInt8, data.tobytes())

@@ -87,10 +87,16 @@ def main_window(qapp):
 @pytest.fixture
 def window(main_window):
     """The shared window with no strokes and an empty undo history."""
+    from app.engine.strokes import IDENTITY_CURVE
+
     session = main_window.session
     session._set_all([])
+    session._set_curve(IDENTITY_CURVE)
     session.undo.clear()
     main_window.viewport.reset_camera()
+    main_window.split_action.setChecked(False)
+    main_window.strokes_action.setChecked(True)
+    main_window.result_action.setChecked(True)
     main_window.panel.smoothing.setValue(50)
     main_window.panel.spacing.setValue(1.0)
     main_window.panel.mirror.setChecked(False)

@@ -1,17 +1,22 @@
 #version 330 core
 // Tangent-space normal mapping in view space with one movable light; the map's rows run from
-// the top (v = 1), hence t = 1 - v. The overlay texture (template grid) is blended on top.
+// the top (v = 1), hence t = 1 - v. The overlay textures (template grid, strokes) are blended on
+// top. In the split view, pixels left of split_x (window pixels) show the original map.
 in vec3 v_normal;
 in vec3 v_tangent_u;
 in vec3 v_tangent_v;
 in vec2 v_uv;
 
 uniform sampler2D normal_map;
+uniform sampler2D original_map;
 uniform sampler2D overlay;
+uniform sampler2D stroke_overlay;
 uniform vec3 light_dir;      // view space, towards the light
 uniform vec3 albedo;
 uniform float ambient;
 uniform bool show_overlay;
+uniform bool show_strokes;
+uniform float split_x;        // < 0: no split
 
 out vec4 frag_color;
 
@@ -20,7 +25,8 @@ void main() {
     vec3 t = normalize(v_tangent_u - n * dot(n, v_tangent_u));
     vec3 b = normalize(v_tangent_v - n * dot(n, v_tangent_v) - t * dot(t, v_tangent_v));
     vec2 st = vec2(v_uv.x, 1.0 - v_uv.y);
-    vec3 m = texture(normal_map, st).xyz;
+    bool left = split_x >= 0.0 && gl_FragCoord.x < split_x;
+    vec3 m = left ? texture(original_map, st).xyz : texture(normal_map, st).xyz;
     vec3 shading_normal = normalize(m.x * t + m.y * b + m.z * n);
     if (!gl_FrontFacing) shading_normal = -shading_normal;
     vec3 l = normalize(light_dir);
@@ -33,5 +39,10 @@ void main() {
         vec4 o = texture(overlay, st);
         color = mix(color, o.rgb, o.a);
     }
+    if (show_strokes) {
+        vec4 o = texture(stroke_overlay, st);
+        color = mix(color, o.rgb, o.a);
+    }
+    if (split_x >= 0.0 && abs(gl_FragCoord.x - split_x) < 1.0) color = vec3(0.95);
     frag_color = vec4(pow(color, vec3(1.0 / 2.2)), 1.0);
 }

@@ -1,0 +1,132 @@
+"""The 2D map view (pyqtgraph): the current normal map shaded or as RGB, the stroke overlay and
+the template grid. Drawing on it maps widget points straight to UV (`pick`), no picking pass.
+
+Images come from the engine (`previews.shaded_view`, `previews.normal_map_view`); a changed
+box is re-rendered into the cached image and shown at most every `REFRESH_MS`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6.QtCore import QPointF, Qt, QTimer
+from PySide6.QtGui import QColor, QPainterPath
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QComboBox,
+    QGraphicsPathItem,
+    QHBoxLayout,
+    QLabel,
+    QVBoxLayout,
+    QWidget,
+)
+
+from app.engine import conventions as cv
+from app.engine import previews
+
+REFRESH_MS = 30
+MODES = {"Shaded": previews.shaded_view, "Normals (RGB)": previews.normal_map_view}
+
+
+class MapView(QWidget):
+    """`canvas` is the widget that receives pen and mouse events (the graphics view's viewport)."""
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.view = pg.GraphicsView(background=(24, 25, 28))
+        self.box = pg.ViewBox(lockAspect=True, invertY=True, enableMenu=False)
+        self.view.setCentralItem(self.box)
+        self.image = pg.ImageItem(axisOrder="row-major")
+        self.strokes = pg.ImageItem(axisOrder="row-major")
+        self.grid = QGraphicsPathItem()
+        self.grid.setPen(pg.mkPen(QColor(120, 220, 255, 170), width=1.2, cosmetic=True))
+        for item in (self.image, self.strokes, self.grid):
+            self.box.addItem(item)
+        self.canvas = self.view.viewport()
+        self.canvas.setAttribute(Qt.WidgetAttribute.WA_TabletTracking, True)
+        self.mode = QComboBox()
+        self.mode.addItems(list(MODES))
+        self.show_grid = QCheckBox("Template grid")
+        self.show_grid.setChecked(True)
+        self.notice = QLabel("")
+        self.notice.setStyleSheet("color: #f0b050;")
+        bar = QHBoxLayout()
+        bar.addWidget(self.mode)
+        bar.addWidget(self.show_grid)
+        bar.addStretch(1)
+        bar.addWidget(self.notice)
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(2, 2, 2, 2)
+        layout.addLayout(bar)
+        layout.addWidget(self.view, 1)
+        self.size = 0
+        self._normals: np.ndarray | None = None
+        self._rgb: np.ndarray | None = None
+        self._overlay: np.ndarray | None = None
+        self._timer = QTimer(self)
+        self._timer.setSingleShot(True)
+        self._timer.setInterval(REFRESH_MS)
+        self._timer.timeout.connect(self.refresh)
+        self.mode.currentTextChanged.connect(lambda _text: self.set_map(self._normals))
+        self.show_grid.toggled.connect(self.grid.setVisible)
+
+    def set_map(self, normals: np.ndarray | None) -> None:
+        """Show the whole normal map `(N, N, 3)` (kept by reference: later boxes read it)."""
+        self._normals = normals
+        if normals is None:
+            return
+        first = self.size != normals.shape[0]
+        self.size = normals.shape[0]
+        self._rgb = MODES[self.mode.currentText()](normals)
+        self.refresh()
+        if first:
+            self.box.setRange(xRange=(0, self.size), yRange=(0, self.size), padding=0.02)
+
+    def update_map(self, box: tuple[int, int, int, int] | None) -> None:
+        """Re-render the changed box `(r0, r1, c0, c1)` of the map given to `set_map`."""
+        if box is None or self._rgb is None or self._normals is None:
+            return
+        r0, r1, c0, c1 = box
+        self._rgb[r0:r1, c0:c1] = MODES[self.mode.currentText()](self._normals[r0:r1, c0:c1])
+        self._schedule()
+
+    def set_overlay(self, image: np.ndarray | None) -> None:
+        """The stroke overlay, RGBA uint8 `(N, N, 4)` (kept by reference; call again after it changed)."""
+        self._overlay = image
+        self._schedule()
+
+    def set_template(self, vertices_uv: np.ndarray | None) -> None:
+        """The template grid `(rows+1, cols+1, 2)` in UV, or None."""
+        path = QPainterPath()
+        if vertices_uv is not None and self.size:
+            rows, cols = cv.uv_to_pixel(vertices_uv[..., 0], vertices_uv[..., 1], self.size)
+            for line_r, line_c in ((rows, cols), (rows.T, cols.T)):
+                for r, c in zip(line_r, line_c):
+                    path.moveTo(c[0] + 0.5, r[0] + 0.5)
+                    for k in range(1, len(r)):
+                        path.lineTo(c[k] + 0.5, r[k] + 0.5)
+        self.grid.setPath(path)
+
+    def _schedule(self) -> None:
+        if not self._timer.isActive():
+            self._timer.start()
+
+    def refresh(self) -> None:
+        """Show the cached images now (a hidden view waits for `set_map` when it is shown)."""
+        if not self.isVisible():
+            return
+        if self._rgb is not None:
+            self.image.setImage(self._rgb, autoLevels=False, levels=(0, 255))
+        if self._overlay is not None:
+            self.strokes.setImage(self._overlay, autoLevels=False, levels=(0, 255))
+
+    def pick(self, x: float, y: float) -> tuple[float, float] | None:
+        """UV under canvas point (x, y), or None outside the map."""
+        if not self.size:
+            return None
+        scene = self.view.viewportTransform().inverted()[0].map(QPointF(x, y))
+        point = self.box.mapSceneToView(scene)
+        u, v = cv.pixel_to_uv(point.y() - 0.5, point.x() - 0.5, self.size)
+        if not (0.0 <= u <= 1.0 and 0.0 <= v <= 1.0):
+            return None
+        return float(u), float(v)

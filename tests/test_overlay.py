@@ -1,0 +1,77 @@
+"""The stroke overlay (paper §6.1): colour by thickness, rasterization, region updates."""
+
+import numpy as np
+
+from app.engine import conventions as cv
+from app.engine import overlay as ov
+from app.engine import template
+from app.engine.strokes import PressureCurve, Stroke
+
+
+def _stroke(sid="a", n=60, pressure=(0.1, 0.9), mirror=False):
+    u = np.linspace(0.2, 0.45, n)
+    v = 0.6 + 0.05 * np.sin(np.linspace(0.0, 3.0, n))
+    return Stroke(np.column_stack([u, v, np.linspace(*pressure, n)]), id=sid, brush={"mirror": mirror})
+
+
+def test_colours_follow_the_continuous_scale_along_the_ramp():
+    rgb = ov.thickness_colors(np.array([0.0, 0.5, 1.0]), 6)
+    np.testing.assert_allclose(rgb[0], ov.RAMP[0])
+    np.testing.assert_allclose(rgb[2], ov.RAMP[-1])
+    assert rgb[0, 1] > rgb[1, 1] > rgb[2, 1], "greener (paler) for thin, darker for thick"
+    squashed = ov.thickness_colors(np.array([0.5]), 6, PressureCurve(((0.0, 0.0), (1.0, 0.0))))
+    np.testing.assert_allclose(squashed[0], ov.RAMP[0])
+
+
+def test_rasterize_covers_the_line_and_nothing_far_from_it():
+    xy = np.array([[10.0, 20.0], [50.0, 20.0]])
+    rgb = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    img = ov.rasterize([ov.subdivide(xy, rgb, ov.MAX_SEGMENT_PX)], (0, 40, 0, 64), width_px=3.0)
+    alpha = img[..., 3]
+    assert alpha[20, 10:51].min() >= int(0.9 * 255 * ov.ALPHA)
+    assert alpha[:17].max() == 0 and alpha[24:].max() == 0 and alpha[:, 53:].max() == 0
+    assert img[20, 12, 0] > img[20, 12, 2] and img[20, 48, 2] > img[20, 48, 0], "colour interpolated along"
+    part = ov.rasterize([ov.subdivide(xy, rgb, ov.MAX_SEGMENT_PX)], (15, 25, 30, 40), width_px=3.0)
+    np.testing.assert_array_equal(part, img[15:25, 30:40])
+
+
+def test_overlay_draws_strokes_where_they_are_and_redraws_only_a_growing_tail():
+    stroke = _stroke()
+    full = ov.StrokeOverlay(256, 6)
+    full.sync([stroke])
+    rows, cols = cv.uv_to_pixel(stroke.points[:, 0], stroke.points[:, 1], 256)
+    assert np.all(full.image[np.round(rows).astype(int), np.round(cols).astype(int), 3] > 0)
+    grown = ov.StrokeOverlay(256, 6)
+    boxes = [grown.sync([Stroke(stroke.points[:k], id="a")]) for k in range(3, 61, 5)]
+    grown.sync([stroke])
+    np.testing.assert_array_equal(grown.image, full.image)
+    r0, r1, c0, c1 = boxes[-1]
+    assert (r1 - r0) * (c1 - c0) < 0.1 * 256 * 256, "a tail update redraws a small box"
+    assert grown.sync([stroke]) is None, "nothing changed: nothing redrawn"
+
+
+def test_overlay_removes_hidden_and_deleted_strokes_and_recolours_for_a_curve():
+    overlay = ov.StrokeOverlay(256, 6)
+    a, b = _stroke("a"), _stroke("b", pressure=(0.5, 0.5))
+    b.points[:, 1] -= 0.3
+    overlay.sync([a, b])
+    only_a = ov.StrokeOverlay(256, 6)
+    only_a.sync([a])
+    overlay.sync([a, b.copy(brush={"visible": False})])
+    np.testing.assert_array_equal(overlay.image, only_a.image)
+    overlay.sync([])
+    assert overlay.image.max() == 0
+    overlay.sync([b])
+    before = overlay.image.copy()
+    overlay.set_curve(PressureCurve(((0.0, 0.0), (0.5, 1.0), (1.0, 1.0))))
+    drawn = overlay.image[..., 3] > 0
+    assert np.array_equal(drawn, before[..., 3] > 0)
+    assert np.abs(overlay.image[drawn, :3].astype(int) - before[drawn, :3]).max() > 40
+
+
+def test_mirrored_strokes_are_drawn_on_both_sides():
+    placement = template.identity_placement(template.default_template())
+    overlay = ov.StrokeOverlay(256, 6, placement)
+    overlay.sync([_stroke(mirror=True)])
+    alpha = overlay.image[..., 3]
+    assert alpha[:, :128].max() > 0 and alpha[:, 128:].max() > 0
