@@ -42,13 +42,17 @@ def _load_example(args):
         raise UsageError(f"{source}: no such file")
     if args.displacement is not None and args.displacement <= 0:
         raise UsageError(f"--displacement must be positive, not {args.displacement}")
-    face = facemaps.load_face(source, args.landmarks, size=args.size, flip_green=args.flip_green,
-                              texture=args.texture, uv=args.uv, flip_v=args.flip_v,
-                              displacement=args.displacement, photo=args.photo)
+    face = facemaps.load_face(source, args.landmarks, **_load_options(args))
     if face.approximate:
         print(f"{source.name}: note: maps from a photo are an APPROXIMATION (normals from shading, "
               "h = -k (I - G*I)); lighting, albedo and glasses leak in", file=sys.stderr)
     return face
+
+
+def _load_options(args) -> dict:
+    """`load_face`'s keywords from the options of `_add_face_options` and `--size`."""
+    return {"size": args.size, "flip_green": args.flip_green, "texture": args.texture, "uv": args.uv,
+            "flip_v": args.flip_v, "displacement": args.displacement, "photo": args.photo}
 
 
 def _add_face_options(p: argparse.ArgumentParser) -> None:
@@ -327,26 +331,81 @@ def _face(args, source: str, landmarks: str | None = None):
 
 
 def cmd_apply(args) -> int:
-    from app.engine.pipeline import apply_strokes, file_sha256
+    from app.engine.atomic import file_sha256
+    from app.engine.pipeline import apply_strokes
     from app.engine.strokes import load_stroke_set
     from stats_library.registry import open_store, split_entry_uri
 
     store_uri, name = split_entry_uri(args.stats)
     stats = open_store(store_uri).get(name)
     stroke_set = load_stroke_set(args.strokes)
-    if args.gain <= 0:
-        raise UsageError(f"--gain must be positive, not {args.gain}")
+    options = _synthesis_options(args)
     face = _face(args, args.face, args.landmarks)
     inputs = {"face": {"file": str(args.face), "sha256": file_sha256(args.face)},
               "strokes": {"file": str(args.strokes), "sha256": file_sha256(args.strokes)},
               "statistics": args.stats}
-    report = apply_strokes(face, stats, stroke_set, args.output, mode=args.mode, gain=args.gain,
-                           height_method=args.height, mesh_format=args.mesh_format, displace=args.displace,
-                           normal_convention="directx" if args.directx else "opengl", inputs=inputs,
-                           progress=_progress_printer(args.quiet))
+    report = apply_strokes(face, stats, stroke_set, args.output, inputs=inputs, progress=_progress_printer(args.quiet),
+                           **options)
     for output in report["outputs"]:
         print(Path(args.output) / output)
     return 0
+
+
+def _synthesis_options(args) -> dict:
+    """`apply_strokes`' keywords from the options of `_add_synthesis_options`."""
+    if args.gain <= 0:
+        raise UsageError(f"--gain must be positive, not {args.gain}")
+    return {"mode": args.mode, "gain": args.gain, "height_method": args.height, "mesh_format": args.mesh_format,
+            "displace": args.displace, "normal_convention": "directx" if args.directx else "opengl"}
+
+
+def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
+    """The synthesis and export options shared by `apply` and `batch apply`."""
+    p.add_argument("--mode", choices=["sum", "paper"], default="sum", help="how scales combine (default sum)")
+    p.add_argument("--gain", type=float, default=1.0, help="global synthesis gain (default 1)")
+    p.add_argument("--height", choices=["lsq", "dm11", "fft"], default="lsq", help="normal-to-height method")
+    p.add_argument("--mesh-format", choices=["obj", "ply", "glb"], default="obj", help="displaced mesh format")
+    p.add_argument("--displace", choices=["delta", "full"], default="delta",
+                   help="displace the mesh by what the strokes added (delta, default) or by all detail (full)")
+    p.add_argument("--directx", action="store_true", help="write normal maps with DirectX (−Y) green")
+
+
+def _print_outcome(outcome) -> None:
+    if outcome.status == "failed":
+        print(f"wrinkles: error: {outcome.line()}", file=sys.stderr, flush=True)
+    else:
+        print(outcome.line(), flush=True)
+
+
+def _batch_status(summary) -> int:
+    print(summary.line())
+    return 2 if summary.failed else 0
+
+
+def cmd_batch_extract(args) -> int:
+    from app import batch
+
+    summary = batch.batch_extract(args.models, args.store, landmarks_dir=args.landmarks_dir, landmarks=args.landmarks,
+                                  load_options=_load_options(args), scheduler=args.scheduler, workers=args.workers,
+                                  on_outcome=_print_outcome)
+    return _batch_status(summary)
+
+
+def cmd_batch_apply(args) -> int:
+    from app import batch
+
+    summary = batch.batch_apply(args.faces, args.strokes, args.output, stats=args.stats, recipe=args.recipe,
+                                size=args.size, landmarks_dir=args.landmarks_dir, flip_green=args.flip_green,
+                                options=_synthesis_options(args), scheduler=args.scheduler, workers=args.workers,
+                                on_outcome=_print_outcome)
+    return _batch_status(summary)
+
+
+def _add_cluster_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on this Dask scheduler (e.g. tcp://host:8786) "
+                   "instead of a local cluster; its workers must see the same files")
+    p.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="local cluster: K worker processes of one thread (default: the CPU count)")
 
 
 def cmd_strokes_transfer(args) -> int:
@@ -369,9 +428,15 @@ def cmd_strokes_transfer(args) -> int:
 
 
 def cmd_gui(args) -> int:
-    """The application (SPEC §8); `--self-test OUT.png` is its smoke check."""
+    """The application (SPEC §8); `--self-test OUT.png` is its smoke check, `--smoke` the same
+    with the screenshot thrown away (for bundles, where there may be nowhere to keep it)."""
     from app.ui.app import run
 
+    if args.smoke:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="wrinkles-smoke-") as tmp:
+            return run(None, str(Path(tmp) / "smoke.png"))
     return run(args.project, args.self_test)
 
 
@@ -385,6 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("project", metavar="PROJECT", nargs="?", help="project file (*.wrinkles) to open")
     p.add_argument("--self-test", metavar="OUT.png", help="open the demo, draw one stroke with synthetic pen "
                    "events, save a screenshot of the window and exit (0 = the app works)")
+    p.add_argument("--smoke", action="store_true", help="the self-test without a screenshot: open the demo, "
+                   "draw one stroke, exit 0 when the app works")
     p.set_defaults(func=cmd_gui)
 
     p = sub.add_parser("height", help="normal-to-height integration of a normal map (SPEC §7)")
@@ -434,15 +501,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=_positive_size, default=None, help="map size N for meshes (default 1024)")
     p.add_argument("--landmarks", metavar="L.json", help="landmarks of FACE (3D for meshes, [u, v] for images)")
     p.add_argument("--flip-green", action="store_true", help="FACE's normal map is DirectX (−Y)")
-    p.add_argument("--mode", choices=["sum", "paper"], default="sum", help="how scales combine (default sum)")
-    p.add_argument("--gain", type=float, default=1.0, help="global synthesis gain (default 1)")
-    p.add_argument("--height", choices=["lsq", "dm11", "fft"], default="lsq", help="normal-to-height method")
-    p.add_argument("--mesh-format", choices=["obj", "ply", "glb"], default="obj", help="displaced mesh format")
-    p.add_argument("--displace", choices=["delta", "full"], default="delta",
-                   help="displace the mesh by what the strokes added (delta, default) or by all detail (full)")
-    p.add_argument("--directx", action="store_true", help="write normal maps with DirectX (−Y) green")
+    _add_synthesis_options(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=cmd_apply)
+
+    batch_cmd = sub.add_parser("batch", help="many faces at once on Dask (needs the 'batch' extra)")
+    bsub = batch_cmd.add_subparsers(dest="batch_command", metavar="ACTION")
+    p = bsub.add_parser("extract", help="statistics of many example faces into one library (entry = file stem)")
+    p.add_argument("models", metavar="MODEL", nargs="+", help="face-maps files, meshes or images (as for extract)")
+    p.add_argument("-s", "--store", required=True, metavar="STORE", help="statistics store URI")
+    p.add_argument("--size", type=_positive_size, default=None, help="resample the maps to N × N first")
+    p.add_argument("--landmarks-dir", metavar="DIR", help="landmarks of each MODEL as DIR/<stem>.json or "
+                   "DIR/<stem>.landmarks.json (default: <stem>.landmarks.json beside it, else --landmarks)")
+    _add_face_options(p)
+    _add_cluster_options(p)
+    p.set_defaults(func=cmd_batch_extract)
+    p = bsub.add_parser("apply", help="one stroke set on many faces; outputs in DIR/<face stem>/")
+    p.add_argument("faces", metavar="FACE", nargs="+", help="face-maps files, meshes or normal-map images")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--stats", metavar="STORE#NAME", help="statistics entry")
+    which.add_argument("--recipe", metavar="R.json", help="statistics recipe (JSON), evaluated once per worker")
+    p.add_argument("--strokes", required=True, metavar="S.json", help="stroke set (*.strokes.json)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for one sub-folder per face")
+    p.add_argument("--size", type=_positive_size, default=None, help="map size N for meshes (default 1024)")
+    p.add_argument("--landmarks-dir", metavar="DIR", help="landmarks of each FACE as DIR/<stem>.json or "
+                   "DIR/<stem>.landmarks.json (default: <stem>.landmarks.json beside it)")
+    p.add_argument("--flip-green", action="store_true", help="the faces' normal maps are DirectX (−Y)")
+    _add_synthesis_options(p)
+    _add_cluster_options(p)
+    p.set_defaults(func=cmd_batch_apply)
 
     strokes_cmd = sub.add_parser("strokes", help="stroke sets")
     tsub = strokes_cmd.add_subparsers(dest="strokes_command", metavar="ACTION")

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Set up a fresh machine for Wrinkle Studio: the Debian packages Qt needs under a virtual
-# display (when run as root and missing), a virtual environment in .venv with the project
-# and its test tools. Safe to run again; it only adds what is missing.
+# display (when run as root and missing), a virtual environment in .venv with the project,
+# its test tools and the batch extra (Dask). Safe to run again; it only adds what is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -30,5 +30,5 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip >/dev/null
-.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev]"
+.venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev,batch]"
 echo "setup: ready (.venv)"

@@ -14,7 +14,7 @@ from typing import Any, Callable
 import numpy as np
 
 from app.engine import export, height, synthesis
-from app.engine.atomic import atomic_write_text, file_sha256  # noqa: F401  (re-exported for the CLI)
+from app.engine.atomic import atomic_write_text
 from app.engine.strokes import StrokeSet, strokes_placement, transfer_stroke_set
 
 ProgressCallback = Callable[[float, str], None]

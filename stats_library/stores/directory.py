@@ -21,7 +21,7 @@ from typing import Any
 
 import h5py
 
-from app.engine.atomic import _fsync_dir
+from app.engine.atomic import fsync_dir
 from stats_library.errors import EntryExistsError, EntryNotFoundError, StoreError
 from stats_library.stores import hdf5
 from stats_library.stores.hdf5 import ENTRIES, check_entry_name, exclusive_lock, open_library
@@ -95,7 +95,7 @@ class DirectoryStore(PathStore):
                 target.unlink()
             except OSError as exc:
                 raise StoreError(f"{self._where(name)}: could not delete ({exc.strerror or exc})") from None
-            _fsync_dir(self.path)
+            fsync_dir(self.path)
 
     # ---- internals -------------------------------------------------------------------
 

@@ -37,8 +37,6 @@ ENTRIES = "entries"
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+\-]{0,127}")
 _JSON_ATTRS = ("params", "source", "provenance")
-_UMASK = os.umask(0o022)  # read once (the only way), so new libraries get the usual mode
-os.umask(_UMASK)
 
 
 def check_entry_name(name: object) -> str:
@@ -242,14 +240,12 @@ def write_library(
     """Atomically replace `path` by a copy of `src` (or an empty library) minus entry `skip`,
     with `add` called on the new `/entries` group; on failure `path` is left as it was."""
     try:
-        existed = path.exists()
         with atomic_path(path) as tmp:
             with h5py.File(tmp, "w", locking=False) as out:
                 _copy_library(src, out, skip)
                 if add is not None:
                     add(out[ENTRIES])
                 out.flush()
-            os.chmod(tmp, (path.stat().st_mode & 0o7777) if existed else (0o666 & ~_UMASK))
     except OSError as exc:
         raise StoreError(f"{path}: could not write the library, left unchanged ({_reason(exc)})") from exc
 

@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
@@ -70,7 +69,7 @@ def test_sigkill_mid_session_then_restart_recovers_every_stroke(app_env, tmp_pat
 
 def test_project_save_and_open_round_trip(window, tmp_path):
     from app.ui import project as pj
-    from app.ui.selftest import stroke_path, wait_ready
+    from app.ui.selftest import stroke_path
     from app.ui import synthetic
 
     points, pressures = stroke_path(window.viewport, samples=20)
