@@ -284,3 +284,38 @@ def test_demo_face_forehead_lines_are_traced_vertically():
     assert per_bin[[2, 6]].sum() > 2 * per_bin[[0, 4]].sum()
     masked = stats.masked_cells
     assert masked.any() and stats.lines[:, masked].sum() == 0
+
+
+def test_polar_profile_samples_the_synthesis_lookup_around_the_circle():
+    from tests.test_synthesis import make_stats
+
+    stats = make_stats(per_bin=[1, 2, 3, 4, 5, 6, 7, 8], seed=3)
+    s, cell = 2, int(np.nonzero(~stats.masked_cells)[0][0])
+    angles, radii, values = profiles.polar_profile(stats, s, cell, n_angles=16)
+    assert angles.shape == (16,) and radii.shape == (stats.max_radius + 1,)
+    assert values.shape == (16, stats.max_radius + 1)
+    filled = profiles.filled_profiles(stats.theta, stats.lines)
+    inside = radii[(radii <= stats.extent[s]) & (radii < stats.max_radius)].astype(int)
+    for k in range(8):
+        assert np.allclose(values[2 * k, inside], filled[s, cell, k, inside], atol=1e-6), f"bin {k} at its angle"
+    between = 0.5 * (filled[s, cell, 0, inside] + filled[s, cell, 1, inside])
+    assert np.allclose(values[1, inside], between, atol=1e-6), "angles between bins interpolate"
+    assert np.all(values[:, radii > stats.extent[s]] == 0)
+    with pytest.raises(ValueError, match="outside"):
+        profiles.polar_profile(stats, stats.n_scales, cell)
+
+
+def test_polar_image_is_the_polar_profile_on_a_cartesian_grid():
+    from tests.test_synthesis import make_stats
+
+    stats = make_stats(per_bin=[1, 2, 3, 4, 5, 6, 7, 8], seed=4)
+    s, cell = 3, int(np.nonzero(~stats.masked_cells)[0][0])
+    coords, image = profiles.polar_image(stats, s, cell, n=41)
+    assert image.shape == (41, 41) and coords[0] == -stats.extent[s] and coords[-1] == stats.extent[s]
+    angles, radii, values = profiles.polar_profile(stats, s, cell, n_angles=8)
+    centre = 20
+    for j in range(21, 41):
+        r = coords[j]
+        want = np.interp(r, radii, values[0])
+        assert image[centre, j] == pytest.approx(want, abs=1e-6), "the +x ray is bin 0"
+        assert image[j, centre] == pytest.approx(np.interp(r, radii, values[2]), abs=1e-6), "up is bin 2 (y up)"

@@ -320,3 +320,19 @@ def test_soft_scale_weights_partition_unity_and_paper_mode_is_hard():
     hard = scale_weights(p, M, mode="paper")
     assert np.all(hard.sum(axis=1) == 1) and set(np.unique(hard)) == {0.0, 1.0}
     assert hard[0, 0] == 1 and hard[-1, -1] == 1
+
+
+def test_set_statistics_equals_a_new_synthesizer_with_the_same_strokes():
+    size = 64
+    normals, mask = flat(size)
+    strokes = [line_stroke(0.35, 0.6, 0.65, 0.62, 0.3, 0.9, sid="a"), line_stroke(0.5, 0.4, 0.55, 0.8, 0.6, sid="b")]
+    engine = synthesis.Synthesizer(normals, mask, make_stats(seed=1), PLACEMENT)
+    engine.set_strokes(strokes)
+    other = make_stats(seed=2, radius=30)
+    change = engine.set_statistics(other)
+    assert engine.stats is other and change.box == (0, size, 0, size)
+    fresh = synthesis.synthesize(normals, mask, other, PLACEMENT, strokes)
+    assert np.array_equal(engine.output, fresh)
+    engine.add(line_stroke(0.4, 0.5, 0.6, 0.5, 0.5, sid="c"))
+    assert np.array_equal(engine.output, synthesis.synthesize(normals, mask, other, PLACEMENT, strokes + [
+        line_stroke(0.4, 0.5, 0.6, 0.5, 0.5, sid="c")])), "later edits use the new statistics"

@@ -438,6 +438,48 @@ def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, exte
     return total / norm
 
 
+@numba.njit(cache=True)
+def _sample_kernel(profiles, dx, dy, r, extent, out):
+    for i in range(out.shape[0]):
+        out[i] = profile_value(profiles, 0, 0, dx[i], dy[i], r[i], extent)
+
+
+def _sample_cell(stats, s: int, cell: int, dx: np.ndarray, dy: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """θ^P_s(d, r) of one cell at directions (dx, dy) and radii r, as synthesis looks it up."""
+    if not (0 <= s < stats.n_scales and 0 <= cell < stats.n_cells):
+        raise ValueError(f"scale {s} / cell {cell} outside {stats.n_scales} scales × {stats.n_cells} cells")
+    profiles = filled_profiles(stats.theta[s:s + 1, cell:cell + 1], stats.lines[s:s + 1, cell:cell + 1])
+    out = np.zeros(np.size(r), dtype=np.float64)
+    _sample_kernel(profiles, *(np.ascontiguousarray(np.ravel(a), dtype=np.float64) for a in (dx, dy, r)),
+                   float(stats.extent[s]), out)
+    return out.reshape(np.shape(r))
+
+
+def polar_profile(stats, s: int, cell: int, n_angles: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """θ^P_s(d, r) of one cell around the circle (Fig. 9/11) with the lookup synthesis uses.
+
+    Returns `angles (n_angles,)` in radians (direction d = (cos a, sin a), x along columns, y
+    up), `radii (R+1,)` in pixels of the statistics' map and `values (n_angles, R+1)` in
+    radians; zero beyond the scale's extent, as in synthesis.
+    """
+    angles = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)
+    radii = np.arange(stats.max_radius + 1, dtype=np.float64)
+    a, r = np.meshgrid(angles, radii, indexing="ij")
+    return angles, radii, _sample_cell(stats, s, cell, np.cos(a), np.sin(a), r)
+
+
+def polar_image(stats, s: int, cell: int, n: int = 129) -> tuple[np.ndarray, np.ndarray]:
+    """The polar profile of one cell as an `(n, n)` image over the disc of the scale's extent.
+
+    Returns `coords (n,)` (pixels from the center-line, the same for x and y) and `image` with
+    `image[i, j]` = θ at (x = coords[j], y = coords[i]), y up.
+    """
+    reach = float(stats.extent[s]) if stats.extent[s] > 0 else float(stats.max_radius)
+    coords = np.linspace(-reach, reach, n)
+    x, y = np.meshgrid(coords, coords)
+    return coords, _sample_cell(stats, s, cell, x, y, np.hypot(x, y))
+
+
 def extraction_cells(placement, size: int) -> np.ndarray:
     """Template cell of each pixel for extraction: −1 outside the template and in masked cells."""
     from app.engine.template import cell_index_map

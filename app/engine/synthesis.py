@@ -450,24 +450,15 @@ class Synthesizer:
         self.input = np.ascontiguousarray(normals, dtype=np.float32)
         self.mask = np.ascontiguousarray(mask, dtype=np.bool_)
         self.output = self.input.copy()
-        self.stats = stats
         self.placement = placement
         self.mode = mode
         self.gain = float(gain)
         self.curve = curve
-        self.n_scales = stats.n_scales
-        self.profiles = filled_profiles(stats.theta, stats.lines)
-        self.valid = valid_cells(stats.lines, stats.masked_cells)
-        self.ratio = stats.resolution / self.size
-        self.extent_stats = np.asarray(stats.extent, dtype=np.float64)
-        self.reach = self.extent_stats / self.ratio + CUTOFF
+        self.n_scales = 0
+        self._take_statistics(stats)
         ids, weights = dual_weights if dual_weights is not None else dual_graph_weights(placement, self.size)
         self.cell_ids = np.ascontiguousarray(ids, dtype=np.int16)
         self.weights = np.ascontiguousarray(weights, dtype=np.float32)
-        self.omega = np.empty((self.n_scales, self.size, self.size, 2), dtype=np.float32)
-        self.omega.fill(0.0)  # touch every page now, not during the first strokes
-        self.nearest = np.empty((self.n_scales, self.size, self.size), dtype=np.float32)
-        self.nearest.fill(np.inf)
         self.tables = [_SegmentTable() for _ in range(self.n_scales)]
         self.strokes: dict[str, Stroke] = {}
         self._geometry: dict[str, list[np.ndarray]] = {}
@@ -545,6 +536,14 @@ class Synthesizer:
         self._compose(everything)
         return self._change(everything)
 
+    def set_statistics(self, stats: WrinkleStatistics) -> Change:
+        """Synthesize the same strokes with another statistics entry (same template), from scratch."""
+        if stats.template_id != self.placement.template.id:
+            raise ValueError(f"statistics use template '{stats.template_id}' but the face is placed with "
+                             f"'{self.placement.template.id}'")
+        self._take_statistics(stats)
+        return self.set_strokes(list(self.strokes.values()))
+
     def resynthesize(self) -> Change:
         """Recompute every texel from all strokes."""
         everything = self._all_buckets()
@@ -559,6 +558,21 @@ class Synthesizer:
         return self._change(everything)
 
     # ---- internals -----------------------------------------------------------------
+
+    def _take_statistics(self, stats: WrinkleStatistics) -> None:
+        """Lookup tables of `stats`; the per-scale buffers are (re)allocated when the scale count changes."""
+        self.stats = stats
+        self.profiles = filled_profiles(stats.theta, stats.lines)
+        self.valid = valid_cells(stats.lines, stats.masked_cells)
+        self.ratio = stats.resolution / self.size
+        self.extent_stats = np.asarray(stats.extent, dtype=np.float64)
+        self.reach = self.extent_stats / self.ratio + CUTOFF
+        if stats.n_scales != self.n_scales:
+            self.n_scales = stats.n_scales
+            self.omega = np.empty((self.n_scales, self.size, self.size, 2), dtype=np.float32)
+            self.omega.fill(0.0)  # touch every page now, not during the first strokes
+            self.nearest = np.empty((self.n_scales, self.size, self.size), dtype=np.float32)
+            self.nearest.fill(np.inf)
 
     def _swap_segments(self, stroke_id: str, s: int, keep: int, segs: np.ndarray) -> None:
         slots = self._slots.setdefault(stroke_id, [np.empty(0, dtype=np.int64) for _ in range(self.n_scales)])

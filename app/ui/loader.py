@@ -56,11 +56,23 @@ def _demo_face(size: int, say: Callable[[float, str], None]):
     return demo.demo_face(size), cached
 
 
+def demo_store_path(size: int = DEMO_SIZE) -> Path:
+    """The HDF5 library in the user cache that holds the built-in demo entry."""
+    return cache_dir() / f"demo-stats-{__version__}-{size}.h5"
+
+
+def demo_entry_uri(size: int = DEMO_SIZE) -> str:
+    """`STORE#NAME` of the built-in demo entry (listed in the library dock by default)."""
+    from app.engine.demo import DEMO_ENTRY
+
+    return f"h5:{demo_store_path(size)}#{DEMO_ENTRY}"
+
+
 def _demo_stats(size: int, say: Callable[[float, str], None]):
     from app.engine import demo, profiles, template
     from stats_library.stores.hdf5 import HDF5Store
 
-    store = HDF5Store(cache_dir() / f"demo-stats-{__version__}-{size}.h5")
+    store = HDF5Store(demo_store_path(size))
     try:
         return store.get(demo.DEMO_ENTRY), None
     except (OSError, ValueError, KeyError):

@@ -30,12 +30,15 @@ from app.engine import conventions as cv
 from app.engine import strokes as st
 from app.engine.overlay import StrokeOverlay
 from app.ui import project as pj
-from app.ui.loader import DEMO, Assets, Loader, env_flag
+from app.ui.library_panel import LibraryPanel
+from app.ui.loader import DEMO, Assets, Loader, demo_entry_uri, env_flag
 from app.ui.map_view import MapView
+from app.ui.mixing_panel import MixingPanel
 from app.ui.session import Session
 from app.ui.strokes_panel import StrokesPanel
 from app.ui.tablet import PenInput
 from app.ui.viewport import Viewport
+from stats_library import registry
 
 AUTOSAVE_MS = 30_000
 MAX_RECENT = 8
@@ -78,6 +81,18 @@ class MainWindow(QMainWindow):
         dock.setWidget(self.panel)
         dock.setFeatures(QDockWidget.DockWidgetFeature.DockWidgetMovable | QDockWidget.DockWidgetFeature.DockWidgetFloatable)
         self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
+        self.library = LibraryPanel()
+        self.library_dock = self._dock("Statistics library", "library-dock", self.library)
+        self.mixing = MixingPanel(self.library)
+        self.mixing_dock = self._dock("Mixing", "mixing-dock", self.mixing)
+        self.tabifyDockWidget(dock, self.library_dock)
+        self.tabifyDockWidget(self.library_dock, self.mixing_dock)
+        dock.raise_()
+        self.library.error.connect(self._error)
+        self.mixing.error.connect(self._error)
+        self.library.use_requested.connect(self.use_statistics)
+        self.mixing.preview_requested.connect(lambda stats: self.use_statistics(stats, None))
+        self.mixing.saved.connect(self._entry_saved)
         self.map_dock = QDockWidget("Map (2D)", self)
         self.map_dock.setObjectName("map-dock")
         self.map_dock.setWidget(self.map_view)
@@ -131,6 +146,13 @@ class MainWindow(QMainWindow):
             self._load(DEMO, DEMO, None)
         for path in crashed:
             self._set_aside(path)
+
+    def _dock(self, title: str, name: str, widget) -> QDockWidget:
+        dock = QDockWidget(title, self)
+        dock.setObjectName(name)
+        dock.setWidget(widget)
+        self.addDockWidget(Qt.DockWidgetArea.RightDockWidgetArea, dock)
+        return dock
 
     # ---- menus ---------------------------------------------------------------------
 
@@ -243,6 +265,7 @@ class MainWindow(QMainWindow):
         if loader in self._cancelled:
             self._cancelled.remove(loader)
         loader.deleteLater()
+        self.library.refresh()  # the demo entry is written to its cache store after loading
 
     def _loading_done(self) -> None:
         self.progress.hide()
@@ -313,11 +336,23 @@ class MainWindow(QMainWindow):
         session.strokes_changed.connect(self._sync_overlay)
         session.live_changed.connect(self._sync_overlay)
         session.committed.connect(self.autosave)
+        session.statistics_changed.connect(self._statistics_changed)
         session.undo.cleanChanged.connect(lambda _clean: self._update_title())
         self.panel.set_session(session)
+        self._show_library(session)
         if self.overlay_action.isChecked():
             self._toggle_overlay(True)
         self._update_title()
+
+    def _show_library(self, session: Session) -> None:
+        """Open the store of the session's entry (the demo store by default) and mark the entry."""
+        uri = demo_entry_uri() if session.stats_uri == DEMO else session.stats_uri
+        if uri is not None:
+            store = registry.split_entry_uri(uri)[0]
+            if store not in self.library.stores:
+                self.library.open_store(store)
+            self.library.select(uri)
+        self._statistics_changed()
 
     def _normals_changed(self, session: Session, box) -> None:
         self.viewport.update_result(session.synth.output, box)
@@ -361,6 +396,30 @@ class MainWindow(QMainWindow):
                             f"{' [approximate face]' if self.approximate else ''} — Wrinkle Studio")
         self.approximate_label.setVisible(self.approximate)
         self.map_view.notice.setText("approximate face (photo)" if self.approximate else "")
+
+    # ---- statistics ----------------------------------------------------------------
+
+    def use_statistics(self, stats, uri: str | None) -> None:
+        """Draw with `stats` (entry `uri`, or None for an unsaved mix preview): every stroke is
+        re-synthesized, as one undoable edit."""
+        if self.session is None:
+            return
+        ref = DEMO if uri == demo_entry_uri() else uri
+        label = f"Use statistics {uri.rpartition('#')[2]}" if uri else "Preview mixed statistics"
+        try:
+            self.session.set_statistics(stats, ref, label)
+        except ValueError as exc:
+            self._error("Use statistics", str(exc))
+
+    def _entry_saved(self, stats, uri: str) -> None:
+        drawing = self.session.synth.stats if self.session is not None else None
+        if drawing is not None and self.session.stats_uri is None and drawing.provenance == stats.provenance:
+            self.session.name_statistics(uri)  # the previewed recipe: its arrays re-evaluate bit-exactly
+        self.statusBar().showMessage(f"saved statistics entry {uri}", 6000)
+
+    def _statistics_changed(self) -> None:
+        uri = self.session.stats_uri
+        self.library.set_active(demo_entry_uri() if uri == DEMO else uri)
 
     # ---- projects ------------------------------------------------------------------
 

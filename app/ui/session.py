@@ -7,6 +7,7 @@ synthesis and several samples that arrive together cost one update.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
 from typing import Any
@@ -30,6 +31,7 @@ class Session(QObject):
     strokes_changed = Signal()
     committed = Signal()  # an undoable edit happened, was undone or redone (autosave hook)
     live_changed = Signal()  # the in-progress stroke (`live`) grew, or ended
+    statistics_changed = Signal()  # the entry that drives synthesis was swapped
 
     def __init__(self, assets: Assets, gain: float | None = None, curve: st.PressureCurve | None = None,
                  parent: QObject | None = None) -> None:
@@ -44,6 +46,7 @@ class Session(QObject):
                                  gain=self.default_gain if gain is None else gain,
                                  curve=curve or st.IDENTITY_CURVE)
         self.strokes: list[st.Stroke] = []
+        self.stats_uri: str | None = assets.stats_ref  # None while drawing with an unsaved mix preview
         self.undo = QUndoStack(self)
         self.undo.indexChanged.connect(lambda _index: self.committed.emit())
         self.smoothing = 0.5
@@ -164,6 +167,21 @@ class Session(QObject):
         if curve != self.synth.curve:
             self.undo.push(SetCurve(self, self.synth.curve, curve))
 
+    def set_statistics(self, stats, ref: str | None, label: str = "Use statistics") -> None:
+        """Synthesize with another entry as an undoable edit; `ref` is its `STORE#NAME` (None for an
+        unsaved preview: the project keeps naming the last stored entry)."""
+        if stats.template_id != self.placement.template.id:
+            raise ValueError(f"{ref or 'the entry'} uses template '{stats.template_id}', this face "
+                             f"'{self.placement.template.id}'")
+        if stats is not self.synth.stats:
+            self.undo.push(SetStatistics(self, (self.synth.stats, self.stats_uri), (stats, ref), label))
+
+    def name_statistics(self, ref: str) -> None:
+        """The unsaved entry drawn with was saved as `ref` (the project names it from now on)."""
+        self.stats_uri = ref
+        self.assets = dataclasses.replace(self.assets, stats_ref=ref)
+        self.statistics_changed.emit()
+
     def replace_all(self, new: list[st.Stroke], label: str) -> None:
         """Replace every stroke (import, recovery) as one undoable edit."""
         self.undo.push(ReplaceAll(self, list(self.strokes), new, label))
@@ -192,6 +210,12 @@ class Session(QObject):
     def _set_all(self, strokes: list[st.Stroke]) -> None:
         self.strokes = list(strokes)
         self._apply(self.synth.set_strokes(self.strokes))
+
+    def _set_statistics(self, stats, ref: str | None) -> None:
+        self.stats_uri = ref
+        self.assets = dataclasses.replace(self.assets, stats=stats, stats_ref=ref or self.assets.stats_ref)
+        self._apply(self.synth.set_statistics(stats))
+        self.statistics_changed.emit()
 
     def _set_gain(self, gain: float) -> None:
         self._apply(self.synth.set_parameters(gain=gain))
@@ -250,6 +274,20 @@ class ReplaceAll(QUndoCommand):
 
     def undo(self) -> None:
         self.session._set_all(self.old)
+
+
+class SetStatistics(QUndoCommand):
+    """Swap the statistics entry (every stroke is re-synthesized with it)."""
+
+    def __init__(self, session: Session, old: tuple[Any, str | None], new: tuple[Any, str | None], label: str) -> None:
+        super().__init__(label)
+        self.session, self.old, self.new = session, old, new
+
+    def redo(self) -> None:
+        self.session._set_statistics(*self.new)
+
+    def undo(self) -> None:
+        self.session._set_statistics(*self.old)
 
 
 class SetGain(QUndoCommand):
