@@ -1,6 +1,8 @@
 """Screenshots of the application for the README (run under a display, e.g. `xvfb-run -a -s
-"-screen 0 1280x800x24" python docs/make_screenshots.py`): the demo sketch drawn through the
-session, grazing light; then the split A/B view beside the 2D map view."""
+"-screen 0 1280x800x24" python docs/make_screenshots.py [NAME ...]`): `main` the demo sketch
+drawn through the session, grazing light; `split` the split A/B view beside the 2D map view;
+`mixing` the Mixing dock blending two entries, previewed on the face; `inspection` the extraction
+dock's Fig. 7-style view (Θ_s, center-lines red, boundaries blue) of the Lee Perry-Smith forehead."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import sys
 from pathlib import Path
 
 from PIL import Image
+from PySide6.QtCore import Qt
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -16,8 +19,8 @@ MAX_BYTES = 400_000
 DOCS = Path(__file__).resolve().parent
 
 
-def save_small(qimage, path: Path) -> None:
-    """Save a window grab as PNG, quantized to a palette if it would exceed `MAX_BYTES`."""
+def save_small(qimage, path: Path, max_bytes: int = MAX_BYTES) -> None:
+    """Save a window grab as PNG, quantized to a palette if it would exceed `max_bytes`."""
     from PySide6.QtCore import QBuffer, QIODevice
 
     buffer = QBuffer()
@@ -26,7 +29,7 @@ def save_small(qimage, path: Path) -> None:
     image = Image.open(io.BytesIO(bytes(buffer.data()))).convert("RGB")
     out = io.BytesIO()
     image.save(out, "PNG", optimize=True)
-    if out.tell() > MAX_BYTES:
+    if out.tell() > max_bytes:
         out = io.BytesIO()
         image.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(out, "PNG",
                                                                                                    optimize=True)
@@ -34,22 +37,14 @@ def save_small(qimage, path: Path) -> None:
     print(f"{path}: {out.tell() // 1024} KB")
 
 
-def main() -> int:
-    import os
+DATA = DOCS.parent.parent / "shared" / "data" / "leeperrysmith"
+LANDMARKS = DOCS.parent / "tests" / "data" / "leeperrysmith_uv_landmarks.json"
+SMALL_BYTES = 300_000
 
-    os.environ.setdefault("WRINKLES_NO_DIALOGS", "1")
-    from app.engine.demo import demo_stroke_set
-    from app.ui.app import application
-    from app.ui.main_window import MainWindow
-    from app.ui.selftest import settle, wait_ready
 
-    application()
-    window = MainWindow(recovery=False)
-    window.show()
-    if not wait_ready(window):
-        print("the demo face did not load", file=sys.stderr)
-        return 1
-    window.session.replace_all(list(demo_stroke_set().strokes), "Demo sketch")
+def main_window_shot(window) -> None:
+    from app.ui.selftest import settle
+
     window.strokes_action.setChecked(False)
     window.viewport.set_light(100.0, 68.0)
     window.viewport.camera.distance = 3.8
@@ -57,6 +52,10 @@ def main() -> int:
     window.viewport.update()
     settle(500)
     save_small(window.grab(), DOCS / "screenshot_main_window.png")
+
+
+def split_shot(window) -> None:
+    from app.ui.selftest import settle
 
     window.map_action.setChecked(True)
     window.split_action.setChecked(True)
@@ -66,8 +65,90 @@ def main() -> int:
     window.viewport.update()
     settle(800)
     save_small(window.grab(), DOCS / "screenshot_split_view.png")
-    window.confirm_close = False
-    window.close()
+    window.map_action.setChecked(False)
+    window.split_action.setChecked(False)
+
+
+def mixing_shot(window, folder: Path) -> None:
+    """Blend of the demo entry and a variant with a fainter forehead and stronger fine scales."""
+    from app.ui.selftest import settle
+    from stats_library import operators, registry
+
+    store = f"h5:{folder / 'library.h5'}"
+    base = window.session.assets.stats
+    registry.put_entry(f"{store}#demo_A", base, overwrite=True)
+    registry.put_entry(f"{store}#fine_B", operators.scale(operators.scale(base, 0.4, regions=["forehead"]), 1.8,
+                                                          scales=[2, 3, 4]), overwrite=True)
+    window.library.open_store(store)
+    window.mixing_dock.raise_()
+    window.resizeDocks([window.mixing_dock], [460], Qt.Orientation.Horizontal)
+    window.mixing.set_blend([(f"{store}#demo_A", 0.35), (f"{store}#fine_B", 0.65)])
+    window.mixing.target.setText(f"{store}#blend_35_65")
+    window.mixing.preview_button.click()
+    window.strokes_action.setChecked(False)
+    window.viewport.set_light(100.0, 68.0)
+    window.viewport.camera.distance = 3.6
+    window.viewport.camera.target.setY(0.12)
+    window.viewport.update()
+    settle(800)
+    save_small(window.grab(), DOCS / "screenshot_mixing.png", SMALL_BYTES)
+
+
+def inspection_shot(window) -> None:
+    """The extraction dock on the Lee Perry-Smith displacement map, scale 3, zoomed on the forehead."""
+    from app.engine import conventions as cv
+    from app.ui.selftest import settle
+
+    panel, dock = window.extraction, window.extraction_dock
+    dock.setFloating(True)
+    dock.resize(760, 790)
+    dock.move(window.geometry().topLeft())
+    dock.show()
+    dock.raise_()
+    panel.source.setText(str(DATA / "Infinite-Level_02_Disp_NoSmoothUV-4096.jpg"))
+    panel.kind.setCurrentIndex(1)
+    panel.strength.setValue(4.0)
+    panel.landmarks.setText(str(LANDMARKS))
+    panel.size.setCurrentIndex(panel.size.findData(1024))
+    panel.target.setText("h5:~/wrinkles.h5#leeperrysmith")
+    panel.scale.setValue(3)
+    for start in (panel.load, panel.inspect):
+        start()
+        while panel.bar.busy:
+            settle(50)
+    r0, c0 = cv.uv_to_pixel(0.62, 0.86, 1024)
+    r1, c1 = cv.uv_to_pixel(0.38, 0.66, 1024)
+    panel.view.box.setRange(xRange=(float(c1), float(c0)), yRange=(float(r0), float(r1)), padding=0.0)
+    settle(500)
+    save_small(dock.grab(), DOCS / "screenshot_inspection.png", SMALL_BYTES)
+    dock.setFloating(False)
+
+
+def main() -> int:
+    import os
+    import tempfile
+
+    os.environ.setdefault("WRINKLES_NO_DIALOGS", "1")
+    from app.engine.demo import demo_stroke_set
+    from app.ui.app import application
+    from app.ui.main_window import MainWindow
+    from app.ui.selftest import wait_ready
+
+    names = set(sys.argv[1:]) or {"main", "split", "mixing", "inspection"}
+    application()
+    window = MainWindow(recovery=False)
+    window.show()
+    if not wait_ready(window):
+        print("the demo face did not load", file=sys.stderr)
+        return 1
+    window.session.replace_all(list(demo_stroke_set().strokes), "Demo sketch")
+    with tempfile.TemporaryDirectory() as folder:
+        for name, shot in (("main", main_window_shot), ("split", split_shot),
+                           ("mixing", lambda w: mixing_shot(w, Path(folder))), ("inspection", inspection_shot)):
+            if name in names:
+                shot(window)
+        window.confirm_close = False
+        window.close()
     return 0
 
 

@@ -63,3 +63,18 @@ def figure7(normals: np.ndarray, mask: np.ndarray, sigmas: np.ndarray, max_len: 
         grey = np.repeat((contrast_enhanced(sub, mask[window]) * 255.0).astype(np.uint8)[..., None], 3, axis=2)
         panels += [grey, centerline_view(sub, centre[window], boundary[window], mask[window])]
     return tile(panels, columns=2)
+
+
+def scale_inspection(normals: np.ndarray, mask: np.ndarray, sigmas: np.ndarray, max_len: int,
+                     scale: int) -> np.ndarray:
+    """Fig. 7 right for one scale (0-based): Θ_s with center-lines (red) and boundaries (blue), uint8 RGB."""
+    from app.engine.detail import iter_detail_maps
+    from app.engine.profiles import centerlines_and_boundaries
+
+    if not 0 <= scale < len(sigmas):
+        raise ValueError(f"scale {scale + 1} is not one of 1..{len(sigmas)}")
+    for s, (v, theta) in enumerate(iter_detail_maps(normals, mask, sigmas)):
+        if s == scale:
+            centre, boundary = centerlines_and_boundaries(theta, v, mask, max_len)
+            return centerline_view(theta, centre, boundary, mask)
+    raise AssertionError("unreachable")

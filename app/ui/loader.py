@@ -1,4 +1,5 @@
-"""Loading a face and its statistics off the UI thread, with progress (SPEC §8: the UI never freezes).
+"""Work off the UI thread with progress and cancel (`Job`), and loading a face and its statistics
+with it (`Loader`; SPEC §8: the UI never freezes).
 
 The built-in demo (face maps and default statistics entry) is computed once and then cached in
 the user cache folder as HDF5, so later starts are drawable within a couple of seconds.
@@ -125,26 +126,26 @@ def _quietly(write: Callable[[], None]) -> None:
 
 
 class Cancelled(Exception):
-    """The load was cancelled (raised at the loader's next progress report)."""
+    """The work was cancelled (raised at the worker's next progress report)."""
 
 
-class Loader(QThread):
-    """Runs `load_assets` in a thread; `progress(fraction, message)`, then `loaded`, `failed` or
-    (after `cancel()`, at the next step boundary) `cancelled`."""
+class Job(QThread):
+    """Runs `work(say)` in a thread, where `say(fraction, message)` reports progress and raises
+    `Cancelled` after `cancel()`; then `done(result)`, `failed(message)` or `cancelled`."""
 
     progress = Signal(float, str)
-    loaded = Signal(object)
+    done = Signal(object)
     failed = Signal(str)
     cancelled = Signal()
 
-    def __init__(self, face_ref: Any = DEMO, stats_ref: str = DEMO, parent: QObject | None = None) -> None:
+    def __init__(self, work: Callable[[Callable[[float, str], None]], Any] | None = None,
+                 parent: QObject | None = None) -> None:
         super().__init__(parent)
-        self.face_ref = face_ref
-        self.stats_ref = stats_ref
+        self.work = work
         self.is_cancelled = False
 
     def cancel(self) -> None:
-        """Ask the load to stop; its result, if it still arrives, is dropped."""
+        """Ask the work to stop at its next progress report."""
         self.is_cancelled = True
 
     def _say(self, fraction: float, message: str) -> None:
@@ -154,17 +155,37 @@ class Loader(QThread):
 
     def run(self) -> None:
         try:
-            assets, cache_writes = load_assets(self.face_ref, self.stats_ref, self._say)
+            result = self.work(self._say)
         except Cancelled:
             self.cancelled.emit()
             return
         except (OSError, ValueError, KeyError) as exc:
             self.failed.emit(str(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc))
             return
-        except Exception as exc:  # a bug: report it rather than leave a loading window forever
+        except Exception as exc:  # a bug: report it rather than leave a progress bar forever
             traceback.print_exc()
             self.failed.emit(f"{type(exc).__name__}: {exc}")
             return
+        self.finish(result)
+
+    def finish(self, result: Any) -> None:
+        """Deliver the result of work that ran to its end."""
+        self.done.emit(result)
+
+
+class Loader(Job):
+    """Runs `load_assets` in a thread; `progress(fraction, message)`, then `loaded`, `failed` or
+    (after `cancel()`, at the next step boundary) `cancelled`; a late result is dropped."""
+
+    loaded = Signal(object)
+
+    def __init__(self, face_ref: Any = DEMO, stats_ref: str = DEMO, parent: QObject | None = None) -> None:
+        super().__init__(lambda say: load_assets(face_ref, stats_ref, say), parent)
+        self.face_ref = face_ref
+        self.stats_ref = stats_ref
+
+    def finish(self, result: tuple[Assets, list[Callable[[], None]]]) -> None:
+        assets, cache_writes = result
         if self.is_cancelled:
             self.cancelled.emit()
         else:

@@ -29,7 +29,11 @@ from PySide6.QtWidgets import (
 from app.engine import conventions as cv
 from app.engine import strokes as st
 from app.engine.overlay import StrokeOverlay
+from app.engine.pipeline import retarget
 from app.ui import project as pj
+from app.ui.export_dialog import ExportDialog
+from app.ui.extraction_panel import ExtractionPanel
+from app.ui.help import show_help
 from app.ui.library_panel import LibraryPanel
 from app.ui.loader import DEMO, Assets, Loader, demo_entry_uri, env_flag
 from app.ui.map_view import MapView
@@ -37,6 +41,7 @@ from app.ui.mixing_panel import MixingPanel
 from app.ui.session import Session
 from app.ui.strokes_panel import StrokesPanel
 from app.ui.tablet import PenInput
+from app.ui.tablet_panel import TabletPanel
 from app.ui.viewport import Viewport
 from stats_library import registry
 
@@ -85,11 +90,22 @@ class MainWindow(QMainWindow):
         self.library_dock = self._dock("Statistics library", "library-dock", self.library)
         self.mixing = MixingPanel(self.library)
         self.mixing_dock = self._dock("Mixing", "mixing-dock", self.mixing)
+        self.extraction = ExtractionPanel(self.library)
+        self.extraction_dock = self._dock("Extraction", "extraction-dock", self.extraction)
+        self.tablet = TabletPanel()
+        self.tablet_dock = self._dock("Tablet test", "tablet-dock", self.tablet)
         self.tabifyDockWidget(dock, self.library_dock)
         self.tabifyDockWidget(self.library_dock, self.mixing_dock)
+        self.tabifyDockWidget(self.mixing_dock, self.extraction_dock)
+        self.tablet_dock.hide()
         dock.raise_()
+        self.export_window: ExportDialog | None = None
+        self.help_window = None
         self.library.error.connect(self._error)
         self.mixing.error.connect(self._error)
+        self.extraction.error.connect(self._error)
+        self.extraction.extracted.connect(lambda _stats, uri: self.statusBar().showMessage(
+            f"extracted statistics entry {uri}", 6000))
         self.library.use_requested.connect(self.use_statistics)
         self.mixing.preview_requested.connect(lambda stats: self.use_statistics(stats, None))
         self.mixing.saved.connect(self._entry_saved)
@@ -128,6 +144,7 @@ class MainWindow(QMainWindow):
         for pen in (self.pen, self.map_pen):
             pen.pressure_changed.connect(lambda p: self.pressure_label.setText(f"pressure {p:.2f}"))
             pen.hover_uv.connect(self._show_uv)
+            pen.pen_sample.connect(self.tablet.show_sample)
         self.viewport.gl_failed.connect(lambda message: self._error("OpenGL", message))
         self._build_menus()
 
@@ -179,6 +196,7 @@ class MainWindow(QMainWindow):
         file.addSeparator()
         self._action(file, "&Import stroke set…", self.import_dialog)
         self._action(file, "&Export stroke set…", self.export_dialog)
+        self._action(file, "Export &maps and mesh…", self.open_export, "Ctrl+E")
         file.addSeparator()
         self._action(file, "&Quit", self.close, QKeySequence.StandardKey.Quit)
         self._refresh_recent()
@@ -206,14 +224,15 @@ class MainWindow(QMainWindow):
         self._action(view, "&Grazing light", lambda: self.viewport.set_light(100.0, 65.0), "Ctrl+1")
         self._action(view, "&Front light", lambda: self.viewport.set_light(90.0, 20.0), "Ctrl+2")
         self._action(view, "Reset &camera", self.viewport.reset_camera, "Ctrl+0")
+        self.tablet_action = self.tablet_dock.toggleViewAction()
+        self.tablet_action.setText("&Tablet test panel")
+        view.addAction(self.tablet_action)
         help_menu = bar.addMenu("&Help")
-        self._action(help_menu, "&Controls", self._show_controls)
+        self._action(help_menu, "&Controls and workflow", self._show_controls, QKeySequence.StandardKey.HelpContents)
+        help_menu.addAction(self.tablet_action)
 
     def _show_controls(self) -> None:
-        QMessageBox.information(self, "Controls", "Pen or left mouse: draw a wrinkle (pressure = scale)\n"
-                                "Pen eraser end: erase strokes\nRight drag: orbit · Middle drag: pan · Wheel: zoom\n"
-                                "Shift/Alt + left drag: move the light\nSplit view: drag the divider\n"
-                                "2D map view: draw with the pen or left mouse, wheel zooms, right drag scales")
+        self.help_window = show_help(self)
 
     def _undo(self) -> None:
         if self.session is not None:
@@ -495,8 +514,7 @@ class MainWindow(QMainWindow):
         if self.session is None:
             return
         try:
-            loaded = st.load_stroke_set(path)
-            moved = st.transfer_stroke_set(loaded, st.strokes_placement(loaded), self.session.placement)
+            moved, _ = retarget(st.load_stroke_set(path), self.session.placement)
         except (st.StrokeError, ValueError) as exc:
             self._error("Import stroke set", str(exc))
             return
@@ -512,6 +530,21 @@ class MainWindow(QMainWindow):
                 st.save_stroke_set(self.session.stroke_set(), path)
             except OSError as exc:
                 self._error("Export stroke set", f"{path}: cannot save ({exc.strerror or exc})")
+
+    def open_export(self) -> ExportDialog | None:
+        """Show the export dialog for the current face (normal map, displacement, mesh)."""
+        if self.session is None:
+            return None
+        if self.export_window is None or self.export_window.session is not self.session:
+            if self.export_window is not None:
+                self.export_window.close()
+            self.export_window = ExportDialog(self.session, self._last_dir(), self)
+            self.export_window.error.connect(self._error)
+            self.export_window.exported.connect(lambda paths: self.statusBar().showMessage(
+                f"exported {', '.join(Path(p).name for p in paths)}", 8000))
+        self.export_window.show()
+        self.export_window.raise_()
+        return self.export_window
 
     def _last_dir(self) -> Path:
         return Path(str(self.settings.value("last_dir", str(Path.home()))))
@@ -645,6 +678,9 @@ class MainWindow(QMainWindow):
             if loader is not None:
                 loader.cancel()
                 loader.wait()
+        self.extraction.stop()
+        if self.export_window is not None:
+            self.export_window.close()
         if self.session is not None:
             self.session.undo.blockSignals(True)
             self.session.blockSignals(True)

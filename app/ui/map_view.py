@@ -82,6 +82,16 @@ class MapView(QWidget):
         if first:
             self.box.setRange(xRange=(0, self.size), yRange=(0, self.size), padding=0.02)
 
+    def set_picture(self, rgb: np.ndarray) -> None:
+        """Show an RGB uint8 picture `(N, N, 3)` in map layout (Θ maps, center-lines) instead of a map."""
+        self._normals = None
+        first = self.size != rgb.shape[0]
+        self.size = rgb.shape[0]
+        self._rgb = rgb
+        self.refresh()
+        if first:
+            self.box.setRange(xRange=(0, self.size), yRange=(0, self.size), padding=0.02)
+
     def update_map(self, box: tuple[int, int, int, int] | None) -> None:
         """Re-render the changed box `(r0, r1, c0, c1)` of the map given to `set_map`."""
         if box is None or self._rgb is None or self._normals is None:

@@ -26,6 +26,7 @@ class PenInput(QObject):
     `passthrough(x, y)` is true (the split view's divider) is left to the widget."""
 
     pressure_changed = Signal(float)  # live pen pressure (for the status bar / tablet test)
+    pen_sample = Signal(float, float, float, str)  # pressure, x tilt, y tilt (degrees), pointer type name
     hover_uv = Signal(object)  # (u, v) under the pointer or None
 
     def __init__(self, widget, parent: QObject | None = None,
@@ -58,6 +59,7 @@ class PenInput(QObject):
         kind = event.type()
         pressure = float(event.pressure())
         self.pressure_changed.emit(pressure)
+        self.pen_sample.emit(pressure, float(event.xTilt()), float(event.yTilt()), event.pointerType().name)
         if kind == QEvent.Type.TabletPress:
             self.pen_down = True
             self.erasing = event.pointerType() == QPointingDevice.PointerType.Eraser
