@@ -336,13 +336,8 @@ class Viewport(QOpenGLWidget):
         old = self._textures.pop(name, None)
         if old is not None:
             old.destroy()
-        tex = QOpenGLTexture(QOpenGLTexture.Target.Target2D)
-        tex.setSize(width, height)
-        tex.setFormat(QOpenGLTexture.TextureFormat.RGBA8_UNorm)
-        tex.setMinMagFilters(QOpenGLTexture.Filter.Linear, QOpenGLTexture.Filter.Linear)
-        tex.setWrapMode(QOpenGLTexture.WrapMode.ClampToEdge)
-        tex.allocateStorage(QOpenGLTexture.PixelFormat.RGBA, QOpenGLTexture.PixelType.UInt8)
-        return tex
+        return _texture(width, height, QOpenGLTexture.TextureFormat.RGBA8_UNorm, QOpenGLTexture.PixelFormat.RGBA,
+                        QOpenGLTexture.PixelType.UInt8)
 
     def _matrices(self, w: int, h: int) -> tuple[QMatrix4x4, QMatrix4x4]:
         view = self.camera.view()
@@ -481,14 +476,21 @@ def _uniforms(program: QOpenGLShaderProgram, **values) -> None:
             program.setUniformValue(location, value)
 
 
-def _float_texture(n: int) -> QOpenGLTexture:
+def _texture(width: int, height: int, fmt, pixel_format, pixel_type) -> QOpenGLTexture:
+    """A linear-filtered, edge-clamped 2D texture with storage allocated."""
     tex = QOpenGLTexture(QOpenGLTexture.Target.Target2D)
-    tex.setSize(n, n)
-    tex.setFormat(QOpenGLTexture.TextureFormat.RGB32F)
+    tex.setSize(width, height)
+    tex.setFormat(fmt)
     tex.setMinMagFilters(QOpenGLTexture.Filter.Linear, QOpenGLTexture.Filter.Linear)
     tex.setWrapMode(QOpenGLTexture.WrapMode.ClampToEdge)
-    tex.allocateStorage(QOpenGLTexture.PixelFormat.RGB, QOpenGLTexture.PixelType.Float32)
+    tex.allocateStorage(pixel_format, pixel_type)
     return tex
+
+
+def _float_texture(n: int) -> QOpenGLTexture:
+    """An n×n RGB float texture for normal maps."""
+    return _texture(n, n, QOpenGLTexture.TextureFormat.RGB32F, QOpenGLTexture.PixelFormat.RGB,
+                    QOpenGLTexture.PixelType.Float32)
 
 
 def _upload(tex: QOpenGLTexture, block: np.ndarray, x: int, y: int) -> None:
