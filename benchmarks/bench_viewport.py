@@ -153,7 +153,7 @@ def _views() -> None:
                    note=f"{w}x{h} view, demo sketch drawn, median of {FRAMES} (paintGL itself "
                         f"{paint_s * 1000:.1f} ms); reference: NumPy shading of as many normals").__dict__)
 
-    points, pressures = stroke_path(vp, height=0.3, samples=MOVES + 1)
+    points, pressures = stroke_path(vp, v=0.8, samples=MOVES + 1)
     session.preview_times.clear()
     t0 = time.perf_counter()
     synthetic.send_tablet(vp, QEvent.Type.TabletPress, *points[0], pressures[0])

@@ -2,7 +2,9 @@
 "-screen 0 1280x800x24" python docs/make_screenshots.py [NAME ...]`): `main` the demo sketch
 drawn through the session, grazing light; `split` the split A/B view beside the 2D map view;
 `mixing` the Mixing dock blending two entries, previewed on the face; `inspection` the extraction
-dock's Fig. 7-style view (Θ_s, center-lines red, boundaries blue) of the Lee Perry-Smith forehead."""
+dock's Fig. 7-style view (Θ_s, center-lines red, boundaries blue) of the Lee Perry-Smith forehead;
+`placement` the same dock placing the template by hand (landmarks, a dragged vertex, parameters);
+`mix_picking` the Mix tab picking regions on the face, tinted by the entry each region takes."""
 
 from __future__ import annotations
 
@@ -124,6 +126,76 @@ def inspection_shot(window) -> None:
     dock.setFloating(False)
 
 
+def mix_picking_shot(window, folder: Path) -> None:
+    """The Mix tab in pick mode: forehead, brows and crow's feet from a variant, the chin and jaw from
+    another, the rest from the demo entry; the face tinted by the entry each region takes."""
+    from app.ui.selftest import settle
+    from stats_library import operators, registry
+
+    store = f"h5:{folder / 'library.h5'}"
+    base = window.session.assets.stats
+    registry.put_entry(f"{store}#demo_A", base, overwrite=True)
+    registry.put_entry(f"{store}#fine_B", operators.scale(operators.scale(base, 0.4, regions=["forehead"]), 1.8,
+                                                          scales=[2, 3, 4]), overwrite=True)
+    registry.put_entry(f"{store}#deep_C", operators.scale(base, 1.6, scales=[4, 5, 6]), overwrite=True)
+    window.library.open_store(store)
+    window.mixing_dock.raise_()
+    window.resizeDocks([window.mixing_dock], [460], Qt.Orientation.Horizontal)
+    mixing = window.mixing
+    mixing.tabs.setCurrentIndex(2)
+    mixing.mix_default.choose(f"{store}#demo_A")
+    for region in ("forehead", "glabella", "crowsfeet_L", "crowsfeet_R"):
+        mixing.set_mix_region(region, f"{store}#fine_B")
+    for region in ("chin", "jaw_L", "jaw_R"):
+        mixing.set_mix_region(region, f"{store}#deep_C")
+    mixing.mix_assign.choose(f"{store}#deep_C")
+    mixing.target.setText(f"{store}#mixed")
+    mixing.preview_button.click()
+    mixing.pick_button.setChecked(True)
+    mixing.mix_table.selectRow([mixing.mix_table.item(r, 0).text()
+                                for r in range(mixing.mix_table.rowCount())].index("chin"))
+    window.statusBar().showMessage("chin takes deep_C")
+    window.strokes_action.setChecked(False)
+    window.viewport.set_light(100.0, 68.0)
+    window.viewport.camera.distance = 3.6
+    window.viewport.camera.target.setY(0.05)
+    window.viewport.update()
+    settle(800)
+    save_small(window.grab(), DOCS / "screenshot_mix_picking.png", SMALL_BYTES)
+    mixing.pick_button.setChecked(False)
+
+
+def placement_shot(window) -> None:
+    """The extraction dock placing the template on the Lee Perry-Smith normal map by hand: the
+    eight landmarks, one dragged template vertex, the parameters unfolded."""
+    from app.ui.selftest import settle
+
+    panel, dock = window.extraction, window.extraction_dock
+    dock.setFloating(True)
+    dock.resize(760, 900)
+    dock.move(window.geometry().topLeft())
+    dock.show()
+    dock.raise_()
+    panel.source.setText(str(DATA / "Infinite-Level_02_Tangent_SmoothUV.jpg"))
+    panel.kind.setCurrentIndex(0)
+    panel.landmarks.setText(str(LANDMARKS))
+    panel.size.setCurrentIndex(panel.size.findData(1024))
+    panel.target.setText("h5:~/wrinkles.h5#leeperrysmith")
+    panel.load()
+    while panel.bar.busy:
+        settle(50)
+    v = panel.face.placement.vertices
+    panel.editor.move_vertex(4, 3, v[4, 3] + (0.012, 0.01))
+    panel.parameters_toggle.setChecked(True)
+    panel.set_tool("vertices")
+    panel.view.box.setRange(xRange=(180.0, 860.0), yRange=(40.0, 760.0), padding=0.0)
+    settle(500)
+    save_small(dock.grab(), DOCS / "screenshot_placement.png", SMALL_BYTES)
+    panel.parameters_toggle.setChecked(False)
+    panel.set_tool("navigate")
+    dock.setFloating(False)
+
+
 def main() -> int:
     import os
     import tempfile
@@ -134,7 +206,7 @@ def main() -> int:
     from app.ui.main_window import MainWindow
     from app.ui.selftest import wait_ready
 
-    names = set(sys.argv[1:]) or {"main", "split", "mixing", "inspection"}
+    names = set(sys.argv[1:]) or {"main", "split", "mixing", "inspection", "placement", "mix_picking"}
     application()
     window = MainWindow(recovery=False)
     window.show()
@@ -144,7 +216,8 @@ def main() -> int:
     window.session.replace_all(list(demo_stroke_set().strokes), "Demo sketch")
     with tempfile.TemporaryDirectory() as folder:
         for name, shot in (("main", main_window_shot), ("split", split_shot),
-                           ("mixing", lambda w: mixing_shot(w, Path(folder))), ("inspection", inspection_shot)):
+                           ("mixing", lambda w: mixing_shot(w, Path(folder))), ("inspection", inspection_shot),
+                           ("placement", placement_shot), ("mix_picking", lambda w: mix_picking_shot(w, Path(folder)))):
             if name in names:
                 shot(window)
         window.confirm_close = False

@@ -75,3 +75,58 @@ def test_mirrored_strokes_are_drawn_on_both_sides():
     overlay.sync([_stroke(mirror=True)])
     alpha = overlay.image[..., 3]
     assert alpha[:, :128].max() > 0 and alpha[:, 128:].max() > 0
+
+
+
+def _tint_reference(placement, size: int, region_entries: dict, rows=None) -> np.ndarray:
+    """`mix_tint` pixel by pixel (for `rows` only, if given; others stay clear): the colour of the
+    pixel's region, or the border where a neighbour within `width` px (clamped to the image) lies in
+    another region; masked and outside pixels clear."""
+    cells = template.cell_index_map(placement, size)
+    names = placement.template.cell_regions()
+    width = max(1, size // 512)
+
+    def label(r, c):
+        k = cells[min(max(r, 0), size - 1), min(max(c, 0), size - 1)]
+        return None if k < 0 else names[k]
+
+    out = np.zeros((size, size, 4), dtype=np.uint8)
+    for r in range(size) if rows is None else rows:
+        for c in range(size):
+            own = label(r, c)
+            if own is None or own == template.MASKED_CELL:
+                continue
+            near = [label(r + d * s, c + e * s) for s in range(1, width + 1)
+                    for d, e in ((-1, 0), (1, 0), (0, -1), (0, 1))]
+            if any(n != own for n in near):
+                out[r, c] = ov.BORDER_TINT
+            elif own in region_entries:
+                out[r, c] = (*ov.ENTRY_COLORS[region_entries[own] % len(ov.ENTRY_COLORS)], ov.ENTRY_ALPHA)
+            else:
+                out[r, c] = ov.DEFAULT_TINT
+    return out
+
+
+def test_mix_tint_matches_a_pixel_by_pixel_reference():
+    t = template.default_template()
+    p = template.identity_placement(t)
+    choices = {"forehead": 1, "cheek_L": 0, "chin": 9, "neck": 1}
+    img = ov.mix_tint(p, 96, choices)
+    assert img.dtype == np.uint8 and img.shape == (96, 96, 4)
+    np.testing.assert_array_equal(img, _tint_reference(p, 96, choices))
+    assert ov.entry_color(9) == ov.entry_color(9 - len(ov.ENTRY_COLORS)), "the palette repeats"
+    assert len({ov.entry_color(i) for i in range(len(ov.ENTRY_COLORS))}) == len(ov.ENTRY_COLORS)
+
+
+def test_mix_tint_at_full_size_keeps_masked_cells_clear_and_draws_wider_borders():
+    t = template.default_template()
+    p = template.identity_placement(t)
+    size, choices = 1024, {"forehead": 2}
+    img = ov.mix_tint(p, size, choices)
+    names = np.array(t.cell_regions() + ["outside"])[template.cell_index_map(p, size)]
+    assert not img[(names == template.MASKED_CELL) | (names == "outside"), 3].any()
+    inner = (img[..., 3] > 0) & np.any(img != np.array(ov.BORDER_TINT, np.uint8), axis=-1)
+    assert np.all(img[inner & (names == "forehead")] == (*ov.entry_color(2), ov.ENTRY_ALPHA))
+    assert np.all(img[inner & (names == "cheek_R")] == ov.DEFAULT_TINT)
+    rows = [100, 333, 500, 517, 700]
+    np.testing.assert_array_equal(img[rows], _tint_reference(p, size, choices, rows)[rows])

@@ -660,3 +660,38 @@ def test_lps_placed_template_matches_the_albedo():
     assert mean(redness, "mouth") > mean(redness, "upper_lip", "lower_lip", "chin") + 15
     assert mean(grey, "brow_L", "brow_R") < mean(grey, "forehead") - 15
     assert mean(grey, "glabella") > mean(grey, "brow_L", "brow_R") + 8
+
+
+def test_region_at_matches_point_in_polygon(tmp_path):
+    doc = _small_template_doc()
+    doc["regions"] = [[T.REGIONS[r * 4 + c] if (r, c) != (1, 1) else "nose" for c in range(4)] for r in range(3)]
+    small = T.load_template(_write(tmp_path / "labelled.json", doc))
+    p = _perturbed(small, 0.25, seed=5)
+    v = p.vertices
+    names = small.cell_regions()
+    rng = np.random.default_rng(7)
+    checked, seen = 0, set()
+    for pt in rng.uniform(0.1, 0.9, (400, 2)):
+        expect, near_edge = None, False
+        for cr in range(small.rows):
+            for cc in range(small.cols):
+                poly = [v[cr, cc], v[cr, cc + 1], v[cr + 1, cc + 1], v[cr + 1, cc]]
+                near_edge |= min(_seg_dist(pt, poly[k], poly[(k + 1) % 4]) for k in range(4)) < 1e-9
+                if _point_in_polygon(pt[0], pt[1], poly):
+                    expect = names[cr * small.cols + cc]
+        if not near_edge:
+            assert T.region_at(p, pt) == expect, pt
+            checked, seen = checked + 1, seen | {expect}
+    assert checked > 390 and {None, T.MASKED_CELL} < seen and len(seen) > 8
+    assert T.region_at(p, v[1:3, 1:3].reshape(-1, 2).mean(0)) in names
+    assert T.region_at(p, (0.02, 0.98)) is None
+
+
+def test_region_at_on_the_default_template():
+    t = T.default_template()
+    p = T.identity_placement(t)
+    centres = p.cell_centres().reshape(-1, 2)
+    assert [T.region_at(p, c) for c in centres] == t.cell_regions()
+    assert T.MASKED_CELL in {T.region_at(p, c) for c in centres}
+    with pytest.raises(ValueError, match="finite"):
+        T.region_at(p, (math.nan, 0.5))

@@ -40,8 +40,9 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numba
 import numpy as np
@@ -50,7 +51,7 @@ from scipy import ndimage
 from app.engine import conventions, normalmaps
 from app.engine import template as tpl
 from app.engine.atomic import atomic_path
-from app.engine.imagefiles import image_format, read_image
+from app.engine.imagefiles import image_format, read_exr_header, read_image
 from app.engine.profiles import file_source
 
 FORMAT = "wrinkle-facemaps"
@@ -591,7 +592,7 @@ def vertex_tangents(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> 
     return tu, tv
 
 
-def vertex_frames(maps: "FaceMaps") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def vertex_frames(maps: FaceMaps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-vertex (N̂b, T̂, B̂) of the smooth base frame, for rendering the tangent-space maps.
 
     The maps' normals are relative to the smooth base frame (SPEC §2.6), not to the mesh's own
@@ -661,6 +662,68 @@ class FaceMaps:
     @property
     def size(self) -> int:
         return int(self.normals.shape[0])
+
+
+def face_view(maps: FaceMaps) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Where a camera should look at the face of mesh face maps: the centre of the face region
+    (mesh vertices whose UV lies in the template's bounding box; depth at the mesh's middle),
+    its mean outward normal (area-weighted vertex normals), its size (largest extent) and how far
+    its front lies before the centre."""
+    if maps.mesh is None:
+        raise FaceMapsError("these face maps have no mesh to look at")
+    vertices, uv = maps.mesh.vertices, maps.mesh.uv
+    corners = maps.placement.vertices.reshape(-1, 2)
+    inside = np.all((uv >= corners.min(0)) & (uv <= corners.max(0)), axis=1)
+    face = vertices[inside] if inside.sum() >= 3 else vertices
+    lo, hi = face.min(0), face.max(0)
+    centre = 0.5 * (lo + hi)
+    centre[2] = 0.5 * (vertices[:, 2].min() + vertices[:, 2].max())
+    normals = maps.mesh.vertex_normals[inside] if inside.sum() >= 3 else maps.mesh.vertex_normals
+    weights = vertex_areas(vertices, maps.mesh.faces)[inside] if inside.sum() >= 3 else None
+    normal = np.average(normals, axis=0, weights=weights)
+    length = float(np.linalg.norm(normal))
+    normal = normal / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])
+    return centre, normal, float(max(hi[0] - lo[0], hi[1] - lo[1], 1e-6)), float(hi[2] - centre[2])
+
+
+def with_landmarks(maps: FaceMaps, landmarks_uv: Mapping[str, Any]) -> FaceMaps:
+    """The same maps with new UV landmarks and the template placed on them afresh (the user
+    picked or moved landmarks). Maps over the ellipsoid depend on the landmarks: re-load
+    those with `surface_landmarks` instead."""
+    if maps.kind == "mesh-ellipsoid":
+        raise FaceMapsError("maps over the fitted ellipsoid depend on the landmarks; re-load the mesh "
+                            "with 3D landmarks (facemaps.surface_landmarks)")
+    marks = tpl.validate_landmarks(landmarks_uv, dim=2)
+    return dataclasses.replace(maps, landmarks_uv=marks, placement=tpl.place_template(tpl.default_template(), marks))
+
+
+def surface_landmarks(maps: FaceMaps, landmarks_uv: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """The 3D points (the mesh's own frame) under UV landmarks of mesh face maps: each is the
+    surface position of the nearest covered texel. Raises `LandmarkError` off the face."""
+    if maps.positions is None:
+        raise FaceMapsError("these face maps have no surface positions (not made from a mesh)")
+    marks = tpl.validate_landmarks(landmarks_uv, dim=2)
+    rows, cols = np.nonzero(maps.mask)
+    out = {}
+    for name, (u, v) in marks.items():
+        r, c = conventions.uv_to_pixel(np.float64(u), np.float64(v), maps.size)
+        k = int(np.argmin((rows - r) ** 2 + (cols - c) ** 2))
+        if (rows[k] - r) ** 2 + (cols[k] - c) ** 2 > 4.0:
+            raise tpl.LandmarkError(f"landmarks: '{name}' at ({u:.3f}, {v:.3f}) is not on the face")
+        out[name] = maps.positions[rows[k], cols[k]].astype(np.float64)
+    return out
+
+
+def source_landmarks(maps: FaceMaps, landmarks_uv: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """Map-UV landmarks in the coordinates the face's source file takes (`load_face`): the
+    photo's own [u, v] for photos, 3D surface points for meshes over the ellipsoid, else UV."""
+    if maps.kind == "mesh-ellipsoid":
+        return surface_landmarks(maps, landmarks_uv)
+    marks = tpl.validate_landmarks(landmarks_uv, dim=2)
+    if maps.kind == "photo":
+        width, height = maps.params["photo_size"]
+        return {n: map_to_photo_uv(p, int(width), int(height)) for n, p in marks.items()}
+    return marks
 
 
 def flat_facemaps(normals: np.ndarray, mask: np.ndarray, landmarks_uv: Mapping[str, Any] | None = None,
@@ -788,8 +851,7 @@ def resize_facemaps(maps: FaceMaps, size: int) -> FaceMaps:
 def is_grey_image(path: str | os.PathLike) -> bool:
     """Whether an image holds one grey channel (a height/displacement map), from its header."""
     if image_format(path) == "exr":
-        values = read_image(path)
-        return values.ndim == 2
+        return len(read_exr_header(path)["channels"]) == 1
     from PIL import Image
 
     with Image.open(path) as im:
@@ -822,6 +884,16 @@ def photo_to_map_uv(points_uv: np.ndarray, width: int, height: int) -> np.ndarra
     x = p[..., 0] * width - 0.5 + off_x
     y = (1.0 - p[..., 1]) * height - 0.5 + off_y
     return np.stack([(x + 0.5) / side, 1.0 - (y + 0.5) / side], axis=-1)
+
+
+def map_to_photo_uv(points_uv: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The inverse of `photo_to_map_uv`: map UV → the photo's own [u, v]."""
+    side = max(width, height)
+    off_x, off_y = (side - width) // 2, (side - height) // 2
+    p = np.asarray(points_uv, dtype=np.float64)
+    x = p[..., 0] * side - 0.5 - off_x
+    y = (1.0 - p[..., 1]) * side - 0.5 - off_y
+    return np.stack([(x + 0.5) / width, 1.0 - (y + 0.5) / height], axis=-1)
 
 
 def photo_maps(path: str | os.PathLike, landmarks_uv: Mapping[str, Any] | None, size: int,
@@ -992,6 +1064,20 @@ def load_face(source: str | os.PathLike, landmarks: str | os.PathLike | Mapping[
     if not path.is_file():
         raise FaceMapsError(f"{path}: no such file")
     marks = _read_marks(landmarks)
+    try:
+        return _load_face(path, marks, landmarks, size, flip_green, texture, uv, flip_v, displacement, photo)
+    except tpl.LandmarkError as exc:  # placing or aligning on the landmarks failed: name their file
+        if landmarks is None:
+            raise
+        name, message = _marks_name(landmarks), str(exc)
+        for anonymous in ("landmarks: ", "photo landmarks: "):
+            if name != "landmarks" and message.startswith(anonymous):
+                raise tpl.LandmarkError(f"{name}: {message.removeprefix(anonymous)}") from None
+        raise
+
+
+def _load_face(path: Path, marks, landmarks, size, flip_green, texture, uv, flip_v, displacement,
+               photo) -> FaceMaps:
     if displacement is not None and displacement <= 0:
         raise ValueError(f"displacement strength must be positive, not {displacement}")
     src = file_source(path)

@@ -8,6 +8,7 @@ image of a stroke list up to date and redraws only the rectangle an edit touched
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -19,6 +20,7 @@ from app.engine.strokes import (
     mirror_points,
     stroke_pixels,
 )
+from app.engine.template import MASKED_CELL, cell_index_map
 
 RAMP = np.array([[1.00, 0.93, 0.55], [1.00, 0.62, 0.22], [0.86, 0.24, 0.20], [0.55, 0.05, 0.32]])
 """Colours at evenly spaced continuous scales from 1 to m."""
@@ -199,3 +201,48 @@ class StrokeOverlay:
         for xy, _rgb in self._lines.get(sid, []):
             box = union_box(box, polyline_box(xy, self.size, self.width_px + 2.0))
         return box
+
+
+ENTRY_COLORS = np.array([[230, 159, 0], [86, 180, 233], [0, 158, 115], [240, 228, 66], [204, 121, 167],
+                         [0, 114, 178], [213, 94, 0]], dtype=np.uint8)
+"""Tint colours of the entries of a per-region mix (Okabe–Ito; repeated beyond seven entries)."""
+
+ENTRY_ALPHA = 120
+DEFAULT_TINT = (255, 255, 255, 30)
+BORDER_TINT = (30, 30, 30, 170)
+
+
+def entry_color(index: int) -> tuple[int, int, int]:
+    """RGB of the `index`-th entry in `mix_tint`."""
+    r, g, b = ENTRY_COLORS[int(index) % len(ENTRY_COLORS)]
+    return int(r), int(g), int(b)
+
+
+def mix_tint(placement, size: int, region_entries: Mapping[str, int]) -> np.ndarray:
+    """Which entry each region takes in a per-region mix, as RGBA uint8 `(size, size, 4)` in map layout.
+
+    A cell whose region is in `region_entries` is tinted with `entry_color` of its index; the
+    other cells take the default entry (a faint white); masked cells and pixels outside the
+    template stay clear. Region borders (and the edges of masked cells and of the template) are
+    drawn dark, `max(1, size // 512)` px wide on each side."""
+    cells = cell_index_map(placement, size)
+    names = placement.template.cell_regions()
+    labels = sorted(set(names))
+    label_of = np.array([labels.index(name) for name in names] + [-1], dtype=np.int64)
+    lab = label_of[cells]  # cell -1 (outside) picks the trailing -1
+    lut = np.zeros((len(labels) + 1, 4), dtype=np.uint8)
+    for k, name in enumerate(labels):
+        if name == MASKED_CELL:
+            continue
+        index = region_entries.get(name)
+        lut[k] = DEFAULT_TINT if index is None else (*entry_color(index), ENTRY_ALPHA)
+    out = lut[lab]
+    shown = lut[lab, 3] > 0
+    width = max(1, size // 512)
+    padded = np.pad(lab, width, mode="edge")
+    border = np.zeros_like(shown)
+    for step in range(1, width + 1):
+        for dr, dc in ((-step, 0), (step, 0), (0, -step), (0, step)):
+            border |= padded[width + dr:width + dr + size, width + dc:width + dc + size] != lab
+    out[border & shown] = BORDER_TINT
+    return out

@@ -23,10 +23,11 @@ import json
 import math
 import os
 import warnings
+from collections.abc import Mapping
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numba
 import numpy as np
@@ -332,6 +333,16 @@ def read_landmarks(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return validate_landmarks(data, source=name)
 
 
+def write_landmarks(path: str | os.PathLike, landmarks: Mapping[str, Any]) -> None:
+    """Write the 8 landmarks as a SPEC §12 JSON file (`{name: [u, v]}` or `[x, y, z]`), atomically.
+
+    They are validated first, so a file this writes always reads back with `read_landmarks`.
+    """
+    marks = validate_landmarks(landmarks, source=Path(path).name)
+    doc = {name: [float(x) for x in marks[name]] for name in LANDMARK_NAMES}
+    atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
+
+
 # --------------------------------------------------------------------------------------
 # Placement
 # --------------------------------------------------------------------------------------
@@ -370,7 +381,7 @@ class Placement:
     def template_sha256(self) -> str:
         return self.template.sha256
 
-    def with_vertex(self, i: int, j: int, uv: tuple[float, float] | np.ndarray) -> "Placement":
+    def with_vertex(self, i: int, j: int, uv: tuple[float, float] | np.ndarray) -> Placement:
         """A new placement with vertex `(i, j)` moved to `uv` (the user dragged it)."""
         t = self.template
         if not (0 <= i <= t.rows and 0 <= j <= t.cols):
@@ -392,6 +403,15 @@ class Placement:
 def identity_placement(template: Template) -> Placement:
     """The template placed as it is (its canonical frame)."""
     return Placement(template, np.array(template.vertices), {"method": "identity"})
+
+
+def nearest_vertex(placement: Placement, uv: tuple[float, float] | np.ndarray,
+                   radius: float) -> tuple[int, int] | None:
+    """The grid vertex `(i, j)` nearest to `uv` if it lies within `radius` (UV units), else None
+    (what a click on the template grid grabs)."""
+    d2 = ((placement.vertices - np.asarray(uv, dtype=np.float64)) ** 2).sum(-1)
+    i, j = np.unravel_index(int(np.argmin(d2)), d2.shape)
+    return (int(i), int(j)) if d2[i, j] <= radius * radius else None
 
 
 def _quad_turns(vertices: np.ndarray) -> np.ndarray:
@@ -1021,3 +1041,13 @@ def cell_coords_to_uv(
     e, f, g = p01 - p00, p10 - p00, p00 - p01 - p10 + p11
     base = p00 + ca * e + cb * f + ca * cb * g
     return base + (e + cb * g) * (a - ca) + (f + ca * g) * (b - cb)
+
+
+def region_at(placement: Placement, uv: tuple[float, float] | np.ndarray) -> str | None:
+    """Region label of the cell of `placement` holding the UV point (`MASKED_CELL` for a
+    masked cell), or None when the point is outside every cell."""
+    cell, a, b = uv_to_cell_coords(placement, np.asarray(uv, dtype=np.float64).reshape(1, 2))
+    tol = 1e-6
+    if not (-tol <= a[0] <= 1.0 + tol and -tol <= b[0] <= 1.0 + tol):
+        return None
+    return placement.template.cell_regions()[int(cell[0])]

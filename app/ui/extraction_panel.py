@@ -1,7 +1,9 @@
 """The extraction dock (paper §4, Fig. 5/7; SPEC §8): load an example face (normal map,
-displacement image with a strength, mesh or photo) with its landmarks, see the template placed on
-it, extract its statistics in a worker into a store entry `STORE#NAME`, and inspect one scale as
-Θ_s with center-lines (red) and boundaries (blue).
+displacement image with a strength, mesh with its options or photo; `face_form`) with or without
+a landmarks file, pick or move
+its landmarks and drag template vertices on the map (`placement_editor`), set the extraction
+parameters, extract its statistics in a worker into a store entry `STORE#NAME`, and inspect one
+scale as Θ_s with center-lines (red) and boundaries (blue).
 
 A cancelled extraction writes nothing: the entry is stored (atomically) only after the last
 progress report.
@@ -13,46 +15,48 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from PySide6.QtCore import Signal
+import shiboken6
+from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import (
+    QButtonGroup,
     QComboBox,
-    QDoubleSpinBox,
     QFileDialog,
     QFormLayout,
     QHBoxLayout,
     QLabel,
     QLineEdit,
+    QMenu,
     QPushButton,
     QSpinBox,
+    QToolButton,
     QVBoxLayout,
     QWidget,
 )
 
+from app.engine import conventions as cv
 from app.engine import facemaps, previews, profiles
+from app.engine import template as tpl
+from app.ui.face_form import FaceSourceForm
 from app.ui.job_bar import JobBar
+from app.ui.loader import face_load_options
 from app.ui.map_view import MapView
+from app.ui.placement_editor import TOOLS, PlacementEditor
 from stats_library import registry
 from stats_library.errors import StoreError
 
-KINDS = ("Normal map", "Displacement image", "Mesh", "Photo (approximate)")
-SIZES = (256, 512, 1024)
+TOOL_LABELS = {"navigate": "Navigate", "landmarks": "Pick landmarks", "vertices": "Drag vertices"}
+CHECKED_TOOL_STYLE = "QToolButton:checked { background: #c8703f; color: white; }"
+TOOL_TIPS = {"navigate": "Left-drag pans, wheel zooms",
+             "landmarks": "Click to set the selected landmark (the next unset one follows); drag one to move it",
+             "vertices": "Drag a template grid corner; folded cells turn red"}
 SAVE_AT = 0.97
 
 Say = Callable[[float, str], None]
 
 
-def _path_row(edit: QLineEdit, browse: Callable[[], None]) -> QHBoxLayout:
-    row = QHBoxLayout()
-    button = QPushButton("…")
-    button.setMaximumWidth(32)
-    button.clicked.connect(browse)
-    row.addWidget(edit, 1)
-    row.addWidget(button)
-    return row
-
-
 class ExtractionPanel(QWidget):
-    """Source, landmarks, size and target entry; Load, Extract, Inspect share one `JobBar`."""
+    """Source, landmarks, placement tools, parameters and target entry; Load, Extract and
+    Inspect share one `JobBar`; placement edits are undone on the panel's own stack."""
 
     extracted = Signal(object, str)  # the stored statistics and its URI
     error = Signal(str, str)
@@ -60,31 +64,16 @@ class ExtractionPanel(QWidget):
     def __init__(self, library, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.library = library
-        self.face: Any = None
-        self.params = profiles.ExtractionParams()
-        self.source = QLineEdit()
-        self.source.setPlaceholderText("normal map, displacement image, mesh or photo")
-        self.kind = QComboBox()
-        self.kind.addItems(list(KINDS))
-        self.strength = QDoubleSpinBox()
-        self.strength.setRange(0.01, 1000.0)
-        self.strength.setValue(8.0)
-        self.strength.setSuffix(" px")
-        self.strength.setToolTip("Displacement image: height in pixels of the full grey range")
-        self.landmarks = QLineEdit()
-        self.landmarks.setPlaceholderText("landmarks JSON (optional for maps: default placement)")
-        self.size = QComboBox()
-        for n in SIZES:
-            self.size.addItem(str(n), n)
-        self.size.setCurrentIndex(SIZES.index(512))
+        self.face_form = FaceSourceForm(size=512)
+        f = self.face_form
+        self.source, self.kind, self.strength, self.size = f.source, f.kind, f.strength, f.size
+        self.landmarks, self.texture, self.uv_mode, self.flip_v, self.mesh_row = (
+            f.landmarks, f.texture, f.uv_mode, f.flip_v, f.mesh_row)
+        self.landmarks.setPlaceholderText("landmarks JSON (optional: pick them on the map)")
         self.target = QLineEdit()
         self.target.setPlaceholderText("STORE#NAME, e.g. h5:~/wrinkles.h5#my_face")
         form = QFormLayout()
-        form.addRow("Source", _path_row(self.source, self._browse_source))
-        form.addRow("Kind", self.kind)
-        form.addRow("Strength", self.strength)
-        form.addRow("Landmarks", _path_row(self.landmarks, self._browse_landmarks))
-        form.addRow("Size", self.size)
+        form.addRow(f)
         form.addRow("Save as", self.target)
         self.load_button = QPushButton("Load && place template")
         self.load_button.clicked.connect(self.load)
@@ -95,7 +84,7 @@ class ExtractionPanel(QWidget):
         buttons.addWidget(self.load_button)
         buttons.addWidget(self.extract_button)
         self.scale = QSpinBox()
-        self.scale.setRange(1, len(self.params.sigmas_at_1024))
+        self.scale.setRange(1, len(cv.SIGMAS_AT_1024))
         self.scale.setPrefix("scale ")
         self.inspect_button = QPushButton("Inspect Θ, center-lines, boundaries")
         self.inspect_button.setToolTip("Fig. 7: Θ_s of the chosen scale, center-lines red, boundaries blue")
@@ -110,53 +99,182 @@ class ExtractionPanel(QWidget):
         self.info.setWordWrap(True)
         self.view = MapView()
         self.view.setMinimumHeight(260)
+        self.editor = PlacementEditor(self.view, self)
+        self.editor.changed.connect(self._face_changed)
+        self.editor.message.connect(self._say)
+        self.editor.reparametrize.connect(self._reparametrize)
         layout = QVBoxLayout(self)
         layout.addLayout(form)
+        layout.addWidget(self._parameters())
         layout.addLayout(buttons)
         layout.addLayout(inspect)
         layout.addWidget(self.bar)
         layout.addWidget(self.info)
+        layout.addLayout(self._placement_tools())
         layout.addWidget(self.view, 1)
-        self.kind.currentIndexChanged.connect(lambda _i: self._enable())
+        self.editor.undo.indexChanged.connect(self._history_changed)
         self._enable()
+
+    @property
+    def face(self) -> Any:
+        """The loaded example face as edited (landmarks, placement), or None."""
+        return self.editor.face
+
+    # ---- widgets -------------------------------------------------------------------
+
+    def _parameters(self) -> QWidget:
+        """The §4 parameters (lengths at N = 1024 px, scaled to the face's size), folded away by default."""
+        box = QWidget()
+        outer = QVBoxLayout(box)
+        outer.setContentsMargins(0, 0, 0, 0)
+        toggle = QToolButton()
+        toggle.setText("Extraction parameters")
+        toggle.setCheckable(True)
+        toggle.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextBesideIcon)
+        toggle.setArrowType(Qt.ArrowType.RightArrow)
+        inner = QWidget()
+        form = QFormLayout(inner)
+        defaults = profiles.ExtractionParams()
+        self.sigmas = QLineEdit(", ".join(f"{s:g}" for s in defaults.sigmas_at_1024))
+        self.sigmas.setToolTip("Gaussian σ of each scale s, in pixels at N = 1024 (paper §6.1), increasing")
+        self.epsilon = QLineEdit(f"{defaults.epsilon:g}")
+        self.epsilon.setToolTip("ε: a center-line needs Θ_s above this (radians)")
+        self.max_length = QSpinBox()
+        self.max_length.setRange(4, 1000)
+        self.max_length.setValue(int(defaults.max_length_at_1024))
+        self.max_length.setSuffix(" px @1024")
+        self.max_length.setToolTip("Longest profile walk from a center-line (pixels at N = 1024)")
+        form.addRow("Scales σ", self.sigmas)
+        form.addRow("ε", self.epsilon)
+        form.addRow("Max length", self.max_length)
+        inner.hide()
+        toggle.toggled.connect(inner.setVisible)
+        toggle.toggled.connect(lambda on: toggle.setArrowType(Qt.ArrowType.DownArrow if on else Qt.ArrowType.RightArrow))
+        self.sigmas.editingFinished.connect(self._sigmas_edited)
+        outer.addWidget(toggle)
+        outer.addWidget(inner)
+        self.parameters_toggle = toggle
+        return box
+
+    def _placement_tools(self) -> QHBoxLayout:
+        """One row: the three tools, the landmark the next click sets, a placement menu, undo and redo."""
+        self.tools = QButtonGroup(self)
+        self.tools.setExclusive(True)
+        row = QHBoxLayout()
+        for i, tool in enumerate(TOOLS):
+            button = QToolButton()
+            button.setText(TOOL_LABELS[tool])
+            button.setToolTip(TOOL_TIPS[tool])
+            button.setCheckable(True)
+            button.setChecked(tool == self.editor.tool)
+            button.setStyleSheet(CHECKED_TOOL_STYLE)
+            self.tools.addButton(button, i)
+            row.addWidget(button)
+        self.tools.idToggled.connect(lambda i, on: on and self.set_tool(TOOLS[i]))
+        self.mark_choice = QComboBox()
+        self.mark_choice.setToolTip("The landmark the next click sets (Pick landmarks tool)")
+        for name in tpl.LANDMARK_NAMES:
+            self.mark_choice.addItem(name, name)
+        self.mark_choice.currentIndexChanged.connect(self._mark_chosen)
+        row.addWidget(self.mark_choice, 1)
+        menu = QMenu(self)
+        self.replace_action = menu.addAction("Re-place on landmarks", self.editor.replace_from_landmarks)
+        self.replace_action.setToolTip("Place the template afresh on the landmarks (drops dragged vertices)")
+        self.clear_action = menu.addAction("Clear landmarks", self.editor.clear_landmarks)
+        menu.addSeparator()
+        self.save_marks_action = menu.addAction("Save landmarks…", lambda: self._save_dialog(
+            "Save landmarks", "Landmarks (*.json)", self.save_landmarks))
+        self.save_placement_action = menu.addAction("Save placement…", lambda: self._save_dialog(
+            "Save placement", "Placement (*.json)", self.save_placement))
+        self.load_placement_action = menu.addAction("Load placement…", self._load_placement_dialog)
+        placement = QToolButton()
+        placement.setText("Placement")
+        placement.setMenu(menu)
+        placement.setPopupMode(QToolButton.ToolButtonPopupMode.InstantPopup)
+        row.addWidget(placement)
+        self.undo_button = QToolButton()
+        self.undo_button.setText("Undo")
+        self.undo_button.clicked.connect(self.editor.undo.undo)
+        self.redo_button = QToolButton()
+        self.redo_button.setText("Redo")
+        self.redo_button.clicked.connect(self.editor.undo.redo)
+        self.editor.undo.undoTextChanged.connect(lambda t: self.undo_button.setToolTip(f"Undo {t}" if t else ""))
+        self.editor.undo.redoTextChanged.connect(lambda t: self.redo_button.setToolTip(f"Redo {t}" if t else ""))
+        row.addWidget(self.undo_button)
+        row.addWidget(self.redo_button)
+        return row
 
     # ---- actions -------------------------------------------------------------------
 
-    def load(self) -> bool:
-        """Load the source face in a worker and show it with the template placed on it."""
-        path, marks = self.source.text().strip(), self.landmarks.text().strip() or None
-        if not path:
-            self.error.emit("Extraction", "choose a source file first")
+    def load(self, landmarks: dict | None = None) -> bool:
+        """Load the source face in a worker and show it with the template placed on it
+        (`landmarks` {name: point} instead of the landmarks file: an ellipsoid re-parametrization)."""
+        try:
+            ref = self.face_form.face_ref()
+        except ValueError as exc:
+            self.error.emit("Extraction", str(exc))
             return False
-        kind, size = self.kind.currentText(), int(self.size.currentData())
-        strength = self.strength.value() if kind == KINDS[1] else None
+        path = ref["path"]
+        marks = landmarks if landmarks else ref.get("landmarks")
+        options = face_load_options(ref, Path(path).name)
+        strength = float(self.strength.value())
 
         def work(say: Say):
             say(0.1, f"loading {Path(path).name}")
-            return facemaps.load_face(path, marks, size=size, displacement=strength, photo=kind == KINDS[3])
+            if options.get("texture") and facemaps.is_grey_image(options["texture"]):
+                options["displacement"] = strength  # a grey texture is a displacement map
+            return facemaps.load_face(path, marks, **options)
 
-        return self._run(work, self._loaded, f"load {Path(path).name}")
+        done = self.editor.reparametrized if landmarks else self._loaded
+        return self._run(work, done, f"{'re-parametrize' if landmarks else 'load'} {Path(path).name}")
+
+    def params(self) -> profiles.ExtractionParams:
+        """The parameters as set in the panel (raises ValueError with a one-line reason)."""
+        try:
+            sigmas = tuple(float(x) for x in self.sigmas.text().replace(";", ",").split(",") if x.strip())
+        except ValueError:
+            raise ValueError(f"scales σ must be numbers separated by commas, not '{self.sigmas.text()}'") from None
+        if not sigmas or any(not s > 0 for s in sigmas) or any(b <= a for a, b in zip(sigmas, sigmas[1:])):
+            raise ValueError(f"scales σ must be positive and increasing, not '{self.sigmas.text()}'")
+        try:
+            epsilon = float(self.epsilon.text())
+        except ValueError:
+            raise ValueError(f"ε must be a number, not '{self.epsilon.text()}'") from None
+        if not epsilon >= 0:
+            raise ValueError(f"ε must be ≥ 0, not {epsilon:g}")
+        return profiles.ExtractionParams(sigmas, epsilon, float(self.max_length.value()))
 
     def extract(self) -> bool:
         """Extract the loaded face's statistics in a worker and store them as the target entry."""
         uri = self.target.text().strip()
-        if self.face is None:
+        face = self.face
+        if face is None:
             self.error.emit("Extraction", "load a source face first")
             return False
+        folded = face.placement.non_convex_cells()
+        if folded.size:
+            self.error.emit("Extraction", f"{folded.size} template cell(s) are folded or not convex (red on the map);"
+                            " drag their vertices back or undo")
+            return False
         try:
+            params = self.params()
             store, name = registry.split_entry_uri(uri)
             if name in registry.open_store(store).list():
                 raise StoreError(f"{uri} exists already; choose another name")
-        except (StoreError, OSError) as exc:
+        except (StoreError, OSError, ValueError) as exc:
             self.error.emit("Extraction", str(exc))
             return False
-        face, params = self.face, self.params
         source = dict(getattr(face, "source", {}) or {})
+        marks = {n: [float(x) for x in p] for n, p in (face.landmarks_uv or {}).items()}
+        extra = {**face.params, **({"landmarks_uv": marks} if marks else {})}
+        if face.placement.fit_info.get("edited"):
+            extra["placement_edited"] = True
 
         def work(say: Say):
             stats = profiles.extract_statistics(face.normals, face.mask, face.placement, params,
                                                 progress=lambda f, m: say(SAVE_AT * f, m), source=source,
-                                                description=f"extracted from {source.get('file', 'a face')}")
+                                                description=f"extracted from {source.get('file', 'a face')}",
+                                                extra_params=extra)
             say(SAVE_AT, f"saving {uri}")
             registry.put_entry(uri, stats)
             return stats
@@ -165,17 +283,74 @@ class ExtractionPanel(QWidget):
 
     def inspect(self) -> bool:
         """Compute the Fig. 7 view of the chosen scale in a worker and show it."""
-        if self.face is None:
+        face = self.face
+        if face is None:
             self.error.emit("Extraction", "load a source face first")
             return False
-        face, scale = self.face, self.scale.value() - 1
-        sigmas, max_len = self.params.sigmas_px(face.size), self.params.max_length_px(face.size)
+        try:
+            params = self.params()
+        except ValueError as exc:
+            self.error.emit("Extraction", str(exc))
+            return False
+        scale = min(self.scale.value(), len(params.sigmas_at_1024)) - 1
+        sigmas, max_len = params.sigmas_px(face.size), params.max_length_px(face.size)
 
         def work(say: Say):
             say(0.1, f"scale {scale + 1}: detail maps, center-lines and boundaries")
             return previews.scale_inspection(face.normals, face.mask, sigmas, max_len, scale)
 
         return self._run(work, self._inspected, f"inspect scale {scale + 1}")
+
+    def set_tool(self, tool: str) -> None:
+        """Navigate, pick landmarks or drag template vertices on the map."""
+        self.editor.set_tool(tool)
+        button = self.tools.button(TOOLS.index(tool))
+        if not button.isChecked():
+            button.setChecked(True)
+        if tool == "landmarks" and self.editor.missing:
+            self.editor.select(self.editor.missing[0])
+        self._update_marks()
+
+    def save_landmarks(self, path: str | Path) -> bool:
+        """Write the landmarks as a SPEC §12 JSON file (atomically) in the source's coordinates
+        (photo [u, v], 3D points over the ellipsoid); it becomes the panel's landmarks file."""
+        if self.face is None:
+            self.error.emit("Save landmarks", "load a source face first")
+            return False
+        try:
+            tpl.write_landmarks(path, facemaps.source_landmarks(self.face, self.editor.marks))
+        except (ValueError, OSError) as exc:
+            self.error.emit("Save landmarks", f"{Path(path).name}: {exc}")
+            return False
+        self.landmarks.setText(str(path))
+        self._say(f"landmarks saved to {Path(path).name}")
+        return True
+
+    def save_placement(self, path: str | Path) -> bool:
+        """Write the template placement (with dragged vertices) as a JSON file, atomically."""
+        if self.face is None:
+            self.error.emit("Save placement", "load a source face first")
+            return False
+        try:
+            tpl.save_placement(self.face.placement, path)
+        except (ValueError, OSError) as exc:
+            self.error.emit("Save placement", f"{Path(path).name}: {exc}")
+            return False
+        self._say(f"placement saved to {Path(path).name}")
+        return True
+
+    def load_placement(self, path: str | Path) -> bool:
+        """Use a placement JSON file for the loaded face (one undo step)."""
+        if self.face is None:
+            self.error.emit("Load placement", "load a source face first")
+            return False
+        try:
+            placement = tpl.load_placement(path, self.face.placement.template)
+        except (ValueError, OSError) as exc:
+            self.error.emit("Load placement", str(exc) if Path(path).name in str(exc) else f"{Path(path).name}: {exc}")
+            return False
+        self.editor.set_placement(placement, f"Load placement {Path(path).name}")
+        return True
 
     def stop(self) -> None:
         self.bar.stop()
@@ -188,36 +363,78 @@ class ExtractionPanel(QWidget):
         return started
 
     def _loaded(self, face) -> None:
-        self.face = face
         self.view.set_map(face.normals)
-        self.view.set_template(face.placement.vertices)
         self.view.notice.setText("approximate face (photo)" if face.approximate else "")
-        self.info.setText(f"{face.size}×{face.size} {getattr(face, 'kind', '')} · template "
-                          f"{face.placement.template.id}" + (" · APPROXIMATE (photo)" if face.approximate else ""))
+        self.editor.set_face(face)
+        if not face.landmarks_uv:
+            self._say("no landmarks: the template sits in its canonical frame — pick the eight landmarks "
+                      "(Pick landmarks) to place it")
+
+    def _face_changed(self, face) -> None:
+        placement = face.placement
+        how = placement.fit_info.get("method", "")
+        self.info.setText(f"{face.size}×{face.size} {getattr(face, 'kind', '')} · template {placement.template.id}"
+                          f" · placed by {'hand' if placement.fit_info.get('edited') else how}"
+                          + (" · APPROXIMATE (photo)" if face.approximate else ""))
+        self._update_marks()
+        self._enable()
+
+    def _update_marks(self) -> None:
+        self.mark_choice.blockSignals(True)
+        for row, name in enumerate(tpl.LANDMARK_NAMES):
+            point = self.editor.marks.get(name)
+            self.mark_choice.setItemText(row, f"✓ {name}  ({point[0]:.3f}, {point[1]:.3f})" if point is not None
+                                         else f"○ {name}  not set")
+        self.mark_choice.setCurrentIndex(tpl.LANDMARK_NAMES.index(self.editor.selected))
+        self.mark_choice.blockSignals(False)
+
+    def _mark_chosen(self, row: int) -> None:
+        if row >= 0:
+            self.editor.select(tpl.LANDMARK_NAMES[row])
+
+    def _reparametrize(self, points: dict) -> None:
+        self._say("re-parametrizing the mesh over the ellipsoid fitted to the landmarks")
+        self.load(landmarks={n: [float(x) for x in p] for n, p in points.items()})
 
     def _inspected(self, rgb) -> None:
         self.view.set_picture(rgb)
-        self.view.set_template(self.face.placement.vertices)
+        self.editor.redraw()
 
     def _extracted(self, stats, uri: str) -> None:
         self.library.open_store(registry.split_entry_uri(uri)[0])
         self.library.select(uri)
         self.extracted.emit(stats, uri)
 
+    def _say(self, message: str) -> None:
+        self.bar.message.setText(message)
+
+    def _sigmas_edited(self) -> None:
+        try:
+            self.scale.setRange(1, len(self.params().sigmas_at_1024))
+        except ValueError as exc:
+            self.error.emit("Extraction parameters", str(exc))
+
+    def _history_changed(self, _index: int) -> None:
+        if shiboken6.isValid(self.editor.undo):  # not while the stack is being destroyed
+            self._enable()
+
     def _enable(self) -> None:
-        idle = not self.bar.busy
+        idle, loaded = not self.bar.busy, self.face is not None
         self.load_button.setEnabled(idle)
-        self.extract_button.setEnabled(idle and self.face is not None)
-        self.inspect_button.setEnabled(idle and self.face is not None)
-        self.strength.setEnabled(self.kind.currentText() == KINDS[1])
+        self.extract_button.setEnabled(idle and loaded)
+        self.inspect_button.setEnabled(idle and loaded)
+        for action in (self.replace_action, self.clear_action, self.save_marks_action, self.save_placement_action,
+                       self.load_placement_action):
+            action.setEnabled(idle and loaded)
+        self.undo_button.setEnabled(idle and self.editor.undo.canUndo())
+        self.redo_button.setEnabled(idle and self.editor.undo.canRedo())
 
-    def _browse_source(self) -> None:
-        path, _ = QFileDialog.getOpenFileName(self, "Example face", "", "Faces (*.png *.jpg *.jpeg *.exr *.obj *.ply "
-                                              "*.stl *.off *.glb *.gltf *.h5);;All files (*)")
+    def _save_dialog(self, title: str, filters: str, save: Callable[[str], bool]) -> None:
+        path, _ = QFileDialog.getSaveFileName(self, title, "", filters)
         if path:
-            self.source.setText(path)
+            save(path)
 
-    def _browse_landmarks(self) -> None:
-        path, _ = QFileDialog.getOpenFileName(self, "Landmarks", "", "Landmarks (*.json)")
+    def _load_placement_dialog(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(self, "Load placement", "", "Placement (*.json)")
         if path:
-            self.landmarks.setText(path)
+            self.load_placement(path)

@@ -32,9 +32,10 @@ HELP_HTML = """
 <ul>
 <li>Library dock: open stores by URI, preview entries as polar plots, “Use for drawing”.</li>
 <li>Mixing dock: scale, blend and per-region mix; preview on the face, save as a new entry.</li>
-<li>Extraction dock: load an example face with landmarks, check the template on it, inspect a
-scale (Θ, center-lines red, boundaries blue), extract into STORE#NAME. Faces from photos are
-approximate.</li>
+<li>Extraction dock: load an example face (with a landmarks file or without), <i>Pick landmarks</i>
+(click the eight points; drag one to move it), <i>Drag vertices</i> of the template (folded cells
+turn red), Undo/Redo in the dock; inspect a scale (Θ, center-lines red, boundaries blue), extract
+into STORE#NAME. Faces from photos are approximate.</li>
 </ul>
 <h3>Files</h3>
 <ul>

@@ -10,8 +10,9 @@ from __future__ import annotations
 import dataclasses
 import os
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from PySide6.QtCore import QObject, QStandardPaths, QThread, Signal
@@ -86,9 +87,49 @@ def _demo_stats(size: int, say: Callable[[float, str], None]):
     return stats, store
 
 
+def face_load_options(face_ref: dict[str, Any], source: str = "face") -> dict[str, Any]:
+    """`facemaps.load_face` keywords of a face reference `{"path", "landmarks", "size", "photo",
+    "texture", "displacement", "uv", "flip_v", "flip_green"}` (all but "path" optional; the
+    options of SPEC §12 `--size`, `--photo`, `--texture`, `--displacement`, `--uv`, `--flip-v`,
+    `--flip-green`).
+
+    Raises ValueError naming `source` and the key for a value of the wrong kind, so a hand-edited
+    project fails with one clear message rather than deep in the loader.
+    """
+    def bad(key: str, what: str) -> ValueError:
+        return ValueError(f"{source}: face \"{key}\" must be {what}, not {face_ref[key]!r}")
+
+    for key in ("landmarks", "texture"):
+        if face_ref.get(key) is not None and not isinstance(face_ref[key], str):
+            raise bad(key, "a file path")
+    size = face_ref.get("size")
+    if size is not None and (isinstance(size, bool) or not isinstance(size, int) or not 16 <= size <= 16384):
+        raise bad("size", "a whole number of pixels in 16..16384")
+    strength = face_ref.get("displacement")
+    if strength is not None and (isinstance(strength, bool) or not isinstance(strength, (int, float))
+                                 or not strength > 0):
+        raise bad("displacement", "a positive strength in pixels")
+    if face_ref.get("uv") is not None and face_ref["uv"] not in ("own", "ellipsoid"):
+        raise bad("uv", '"own" or "ellipsoid"')
+    for key in ("photo", "flip_v", "flip_green"):
+        if face_ref.get(key) is not None and not isinstance(face_ref[key], bool):
+            raise bad(key, "true or false")
+    options: dict[str, Any] = {"size": size or DEMO_SIZE, "photo": bool(face_ref.get("photo"))}
+    if face_ref.get("texture") is not None:
+        options["texture"] = face_ref["texture"]
+    if strength is not None:
+        options["displacement"] = float(strength)
+    if face_ref.get("uv") is not None:
+        options["uv"] = face_ref["uv"]
+    for key in ("flip_v", "flip_green"):
+        options[key] = bool(face_ref.get(key))
+    return options
+
+
 def load_assets(face_ref: Any, stats_ref: str,
                 say: Callable[[float, str], None]) -> tuple[Assets, list[Callable[[], None]]]:
-    """Face (`"demo"` or `{"path", "landmarks", "size", "photo"}`) and statistics (`"demo"` or `STORE#NAME`),
+    """Face (`"demo"` or `{"path", "landmarks", "size", "photo", "texture", "displacement", "uv",
+    "flip_v", "flip_green"}`, see `face_load_options`) and statistics (`"demo"` or `STORE#NAME`),
     plus the demo-cache writes still to do (run them after the UI has what it needs)."""
     from app.engine import demo, facemaps, strokes, synthesis
     from stats_library import registry
@@ -97,9 +138,10 @@ def load_assets(face_ref: Any, stats_ref: str,
     if face_ref == DEMO:
         face, face_cache = _demo_face(DEMO_SIZE, say)
     else:
-        say(0.05, f"loading {Path(face_ref['path']).name}")
-        face = facemaps.load_face(face_ref["path"], face_ref.get("landmarks"), size=face_ref.get("size") or DEMO_SIZE,
-                                  photo=bool(face_ref.get("photo")))
+        name = Path(face_ref["path"]).name
+        options = face_load_options(face_ref, name)
+        say(0.05, f"loading {name}" + (f" with {Path(options['texture']).name}" if "texture" in options else ""))
+        face = facemaps.load_face(face_ref["path"], face_ref.get("landmarks"), **options)
     say(0.35, "statistics")
     if stats_ref == DEMO:
         stats, stats_store = _demo_stats(DEMO_SIZE, say)

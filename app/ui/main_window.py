@@ -17,6 +17,7 @@ from typing import Any
 from PySide6.QtCore import QLockFile, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QColor, QImage, QKeySequence, QPainter, QPen
 from PySide6.QtWidgets import (
+    QApplication,
     QDockWidget,
     QFileDialog,
     QLabel,
@@ -27,17 +28,20 @@ from PySide6.QtWidgets import (
 )
 
 from app.engine import conventions as cv
+from app.engine import facemaps
 from app.engine import strokes as st
 from app.engine.overlay import StrokeOverlay
 from app.engine.pipeline import retarget
 from app.ui import project as pj
 from app.ui.export_dialog import ExportDialog
 from app.ui.extraction_panel import ExtractionPanel
+from app.ui.face_form import OpenFaceDialog
 from app.ui.help import show_help
 from app.ui.library_panel import LibraryPanel
 from app.ui.loader import DEMO, Assets, Loader, demo_entry_uri, env_flag
 from app.ui.map_view import MapView
 from app.ui.mixing_panel import MixingPanel
+from app.ui.picking import ClickPicker
 from app.ui.session import Session
 from app.ui.strokes_panel import StrokesPanel
 from app.ui.tablet import PenInput
@@ -80,6 +84,9 @@ class MainWindow(QMainWindow):
         self.pen = PenInput(self.viewport, self, passthrough=lambda x, _y: self.viewport.split_hit(x))
         self.map_view = MapView()
         self.map_pen = PenInput(self.map_view.canvas, self, pick=self.map_view.pick)
+        self.picker = ClickPicker(self)  # installed after the pen filters, so Qt asks it first
+        self.picker.watch(self.viewport, self.viewport.pick)
+        self.picker.watch(self.map_view.canvas, self.map_view.pick)
         self.panel = StrokesPanel(self.pen)
         dock = QDockWidget("Strokes", self)
         dock.setObjectName("strokes-dock")
@@ -109,6 +116,12 @@ class MainWindow(QMainWindow):
         self.library.use_requested.connect(self.use_statistics)
         self.mixing.preview_requested.connect(lambda stats: self.use_statistics(stats, None))
         self.mixing.saved.connect(self._entry_saved)
+        self.mixing.pick_button.toggled.connect(self.picker.set_armed)
+        self.picker.armed_changed.connect(self.mixing.pick_button.setChecked)
+        self.picker.picked.connect(self.mixing.pick_at)
+        self.mixing.status.connect(lambda message: self.statusBar().showMessage(message, 6000))
+        self.mixing.tint_changed.connect(self._show_mix_tint)
+        self.mixing_dock.visibilityChanged.connect(lambda shown: shown or self.mixing.pick_button.setChecked(False))
         self.map_dock = QDockWidget("Map (2D)", self)
         self.map_dock.setObjectName("map-dock")
         self.map_dock.setWidget(self.map_view)
@@ -190,6 +203,7 @@ class MainWindow(QMainWindow):
         bar = self.menuBar()
         file = bar.addMenu("&File")
         self._action(file, "&Open project…", self.open_dialog, QKeySequence.StandardKey.Open)
+        self._action(file, "Open &face…", self.open_face_dialog, "Ctrl+Shift+O")
         self.recent_menu = file.addMenu("Open &recent")
         self._action(file, "&Save", self.save, QKeySequence.StandardKey.Save)
         self._action(file, "Save &as…", self.save_as, QKeySequence.StandardKey.SaveAs)
@@ -234,13 +248,22 @@ class MainWindow(QMainWindow):
     def _show_controls(self) -> None:
         self.help_window = show_help(self)
 
+    def _undo_stack(self):
+        """The extraction dock's placement history while focus is in that dock, else the drawing's."""
+        focus = QApplication.focusWidget()
+        if focus is not None and self.extraction.isAncestorOf(focus):
+            return self.extraction.editor.undo
+        return self.session.undo if self.session is not None else None
+
     def _undo(self) -> None:
-        if self.session is not None:
-            self.session.undo.undo()
+        stack = self._undo_stack()
+        if stack is not None:
+            stack.undo()
 
     def _redo(self) -> None:
-        if self.session is not None:
-            self.session.undo.redo()
+        stack = self._undo_stack()
+        if stack is not None:
+            stack.redo()
 
     # ---- loading -------------------------------------------------------------------
 
@@ -335,6 +358,8 @@ class MainWindow(QMainWindow):
     def _bind(self, session: Session) -> None:
         old, self.session = self.session, session
         if old is not None:
+            old.undo.blockSignals(True)  # its stack is cleared as it goes: no edits to report
+            old.blockSignals(True)
             old.deleteLater()
         self.pen.session = self.map_pen.session = session
         mesh = session.face.mesh
@@ -344,6 +369,7 @@ class MainWindow(QMainWindow):
         else:
             self.viewport.set_mesh(mesh.vertices, mesh.faces, mesh.uv, session.assets.normal,
                                    session.assets.tangent_u, session.assets.tangent_v)
+            self.viewport.frame_face(*facemaps.face_view(session.face))
         self.viewport.set_maps(session.synth.input, session.synth.output)
         self.overlay = StrokeOverlay(session.size, session.synth.n_scales, session.placement, session.synth.curve)
         self.overlay.sync(session.strokes)
@@ -361,6 +387,7 @@ class MainWindow(QMainWindow):
         self._show_library(session)
         if self.overlay_action.isChecked():
             self._toggle_overlay(True)
+        self.mixing.set_face(session.placement, session.size)
         self._update_title()
 
     def _show_library(self, session: Session) -> None:
@@ -409,7 +436,9 @@ class MainWindow(QMainWindow):
 
     def _update_title(self) -> None:
         """Title (project name, modified mark, approximate-face note) and the approximate-face labels."""
-        name = self.project_path.name if self.project_path else "Untitled (demo face)"
+        face = self.session.assets.face_ref if self.session is not None else DEMO
+        face_name = "demo face" if face == DEMO else Path(face["path"]).name
+        name = self.project_path.name if self.project_path else f"Untitled ({face_name})"
         modified = self.session is not None and not self.session.undo.isClean()
         self.setWindowTitle(f"{name}{' *' if modified or self.recovered else ''}"
                             f"{' [approximate face]' if self.approximate else ''} — Wrinkle Studio")
@@ -455,7 +484,35 @@ class MainWindow(QMainWindow):
         if path:
             self._open(Path(path))
 
+    def open_face_dialog(self) -> None:
+        """Choose a face (mesh, map, photo) to draw on: a new untitled project with the same statistics."""
+        dialog = OpenFaceDialog(self)
+        if dialog.exec() and dialog.ref is not None:
+            self.open_face(dialog.ref)
+
+    def open_face(self, face_ref: dict[str, Any]) -> bool:
+        """Load `face_ref` (a project face reference) in a worker and draw on it from scratch, keeping
+        the statistics entry; the current drawing is offered for saving first."""
+        if not self._keep_drawing("Open another face"):
+            return False
+        stats = DEMO if self.session is None else (self.session.stats_uri or self.session.assets.stats_ref)
+        self._load(face_ref, stats, {"path": None})
+        return True
+
+    def _keep_drawing(self, what: str) -> bool:
+        """Before the drawing is replaced: ask to save unsaved strokes; False if the user cancels."""
+        if self.session is None or (self.session.undo.isClean() and not self.recovered) or not self.confirm_close:
+            return True
+        answer = QMessageBox.question(self, "Unsaved drawing", f"{what}: save the project first?",
+                                      QMessageBox.StandardButton.Save | QMessageBox.StandardButton.Discard |
+                                      QMessageBox.StandardButton.Cancel)
+        if answer == QMessageBox.StandardButton.Save:
+            return self.save()
+        return answer == QMessageBox.StandardButton.Discard
+
     def _open(self, path: Path, recovered: bool = False) -> None:
+        if not recovered and not self._keep_drawing(f"Open {path.name}"):
+            return
         try:
             doc, strokes = pj.read_project(path)
         except pj.ProjectError as exc:
@@ -639,6 +696,16 @@ class MainWindow(QMainWindow):
     def _toggle_overlay(self, on: bool) -> None:
         self.viewport.set_overlay(self._template_image() if on and self.session is not None else None)
 
+    def _show_mix_tint(self, rgba) -> None:
+        """The mixing dock's region tint (RGBA `(N, N, 4)`) on the face and the 2D map while picking;
+        None gives the viewport back to the template overlay."""
+        self.map_view.set_tint(rgba)
+        if rgba is None:
+            self._toggle_overlay(self.overlay_action.isChecked())
+            return
+        height, width = rgba.shape[:2]
+        self.viewport.set_overlay(QImage(rgba.tobytes(), width, height, 4 * width, QImage.Format.Format_RGBA8888).copy())
+
     def _template_image(self) -> QImage:
         """The template grid drawn in map layout (row 0 = v 1) for the viewport overlay."""
         image = QImage(OVERLAY_SIZE, OVERLAY_SIZE, QImage.Format.Format_ARGB32)
@@ -666,14 +733,9 @@ class MainWindow(QMainWindow):
     # ---- closing -------------------------------------------------------------------
 
     def closeEvent(self, event) -> None:
-        if self.session is not None and (not self.session.undo.isClean() or self.recovered) and self.confirm_close:
-            answer = QMessageBox.question(self, "Unsaved drawing", "Save the project before quitting?",
-                                          QMessageBox.StandardButton.Save | QMessageBox.StandardButton.Discard |
-                                          QMessageBox.StandardButton.Cancel)
-            if answer == QMessageBox.StandardButton.Cancel or (answer == QMessageBox.StandardButton.Save
-                                                               and not self.save()):
-                event.ignore()
-                return
+        if not self._keep_drawing("Quit"):
+            event.ignore()
+            return
         for loader in [self._loader, *self._cancelled]:
             if loader is not None:
                 loader.cancel()

@@ -1,5 +1,6 @@
-"""The 2D map view (pyqtgraph): the current normal map shaded or as RGB, the stroke overlay and
-the template grid. Drawing on it maps widget points straight to UV (`pick`), no picking pass.
+"""The 2D map view (pyqtgraph): the current normal map shaded or as RGB, the stroke overlay,
+the template grid (folded cells in red) and landmark markers. Drawing on it maps widget points
+straight to UV (`pick`, and back with `widget_point`), no picking pass.
 
 Images come from the engine (`previews.shaded_view`, `previews.normal_map_view`); a changed
 box is re-rendered into the cached image and shown at most every `REFRESH_MS`.
@@ -28,6 +29,16 @@ REFRESH_MS = 30
 MODES = {"Shaded": previews.shaded_view, "Normals (RGB)": previews.normal_map_view}
 
 
+def _label_anchor(name: str) -> tuple[float, float]:
+    """Where a landmark's name sits so that neighbours' names do not overlap: inner eye corners
+    below and apart, the subject's left (image right) to the right, the right to the left, others right."""
+    if "inner" in name:
+        return (1.0, -0.3) if name.endswith("_R") else (0.0, -0.3)
+    if name.endswith("_R"):
+        return (1.1, 1.0)
+    return (-0.1, 1.0)
+
+
 class MapView(QWidget):
     """`canvas` is the widget that receives pen and mouse events (the graphics view's viewport)."""
 
@@ -40,8 +51,14 @@ class MapView(QWidget):
         self.strokes = pg.ImageItem(axisOrder="row-major")
         self.grid = QGraphicsPathItem()
         self.grid.setPen(pg.mkPen(QColor(120, 220, 255, 170), width=1.2, cosmetic=True))
-        for item in (self.image, self.strokes, self.grid):
+        self.folded = QGraphicsPathItem()
+        self.folded.setPen(pg.mkPen(QColor(255, 70, 60), width=2.5, cosmetic=True))
+        self.marks = pg.ScatterPlotItem(size=11, pen=pg.mkPen("k", width=1.5), brush=pg.mkBrush(255, 210, 60))
+        self.tint = pg.ImageItem(axisOrder="row-major")
+        self.tint.hide()
+        for item in (self.image, self.strokes, self.tint, self.grid, self.folded, self.marks):
             self.box.addItem(item)
+        self._labels: list[pg.TextItem] = []
         self.canvas = self.view.viewport()
         self.canvas.setAttribute(Qt.WidgetAttribute.WA_TabletTracking, True)
         self.mode = QComboBox()
@@ -116,6 +133,59 @@ class MapView(QWidget):
                     for k in range(1, len(r)):
                         path.lineTo(c[k] + 0.5, r[k] + 0.5)
         self.grid.setPath(path)
+
+    def set_tint(self, rgba: np.ndarray | None) -> None:
+        """An RGBA uint8 `(N, N, 4)` picture over the map (the mixing dock's regions), or None."""
+        self.tint.setVisible(rgba is not None)
+        if rgba is not None:
+            self.tint.setImage(rgba, autoLevels=False, levels=(0, 255))
+
+    def set_folded_cells(self, vertices_uv: np.ndarray | None, cells: np.ndarray | list[int] = ()) -> None:
+        """Outline cells (ids into the grid `(rows+1, cols+1, 2)`) in red: folded or not convex."""
+        path = QPainterPath()
+        if vertices_uv is not None and self.size and len(cells):
+            cols_n = vertices_uv.shape[1] - 1
+            rows, cols = cv.uv_to_pixel(vertices_uv[..., 0], vertices_uv[..., 1], self.size)
+            for cell in cells:
+                r, c = divmod(int(cell), cols_n)
+                corners = [(r, c), (r, c + 1), (r + 1, c + 1), (r + 1, c), (r, c)]
+                path.moveTo(cols[corners[0]] + 0.5, rows[corners[0]] + 0.5)
+                for k in corners[1:]:
+                    path.lineTo(cols[k] + 0.5, rows[k] + 0.5)
+        self.folded.setPath(path)
+
+    def set_landmarks(self, landmarks_uv: dict[str, np.ndarray] | None, selected: str | None = None) -> None:
+        """Markers with names at the landmarks `{name: (u, v)}` (the selected one larger and red)."""
+        for label in self._labels:
+            self.box.removeItem(label)
+        self._labels = []
+        if not landmarks_uv or not self.size:
+            self.marks.setData([])
+            return
+        spots = []
+        for name, (u, v) in landmarks_uv.items():
+            row, col = cv.uv_to_pixel(u, v, self.size)
+            chosen = name == selected
+            spots.append({"pos": (float(col) + 0.5, float(row) + 0.5), "size": 15 if chosen else 11,
+                          "brush": pg.mkBrush(255, 80, 60) if chosen else pg.mkBrush(255, 210, 60)})
+            label = pg.TextItem(name, color=(255, 230, 150), anchor=_label_anchor(name))
+            label.setPos(float(col) + 0.5, float(row) + 0.5)
+            self.box.addItem(label)
+            self._labels.append(label)
+        self.marks.setData(spots)
+
+    def widget_point(self, u: float, v: float) -> QPointF:
+        """The canvas point over UV (u, v): the inverse of `pick`."""
+        row, col = cv.uv_to_pixel(u, v, self.size)
+        scene = self.box.mapViewToScene(QPointF(float(col) + 0.5, float(row) + 0.5))
+        return self.view.viewportTransform().map(scene)
+
+    def uv_per_pixel(self) -> float:
+        """UV length of one canvas pixel at the current zoom (for grab radii)."""
+        inverse = self.view.viewportTransform().inverted()[0]
+        a = self.box.mapSceneToView(inverse.map(QPointF(0.0, 0.0)))
+        b = self.box.mapSceneToView(inverse.map(QPointF(100.0, 0.0)))
+        return abs(b.x() - a.x()) / 100.0 / max(self.size, 1)
 
     def _schedule(self) -> None:
         if not self._timer.isActive():

@@ -1,8 +1,12 @@
 """The mixing dock (paper §6.2, Fig. 17; SPEC §5): scale, blend and per-region mix of library
 entries through `stats_library.operators`, previewed on the face and saved as a new entry whose
-provenance is the recipe."""
+provenance is the recipe. In the Mix tab, *Pick regions on face* lets clicks on the 3D or 2D
+view give the region under them to the *Assign* entry (`pick_at`), with the face tinted by the
+entry each region takes (`tint_changed`)."""
 
 from __future__ import annotations
+
+import html
 
 from PySide6.QtCore import Qt, QTimer, Signal
 from PySide6.QtWidgets import (
@@ -24,6 +28,8 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from app.engine import overlay
+from app.engine.template import MASKED_CELL, Placement, region_at
 from stats_library import operators, registry
 from stats_library.errors import StoreError
 from stats_library.recipes import format_recipe
@@ -31,6 +37,19 @@ from stats_library.statistics import MASKED_REGION, StatisticsError, WrinkleStat
 
 DEFAULT_CHOICE = "(default)"
 LIVE_DELAY_MS = 300
+MIX_TAB = 2
+PICK_TEXT = "Pick regions on face"
+PICKING_TEXT = "Picking… (Esc stops)"
+
+
+def _entry_name(uri: str | None) -> str:
+    return uri.rpartition("#")[2] if uri else "none"
+
+
+def _swatch(rgb: tuple[int, int, int], mark: str, text: str) -> str:
+    """A legend item: a coloured mark and its text (rich text)."""
+    r, g, b = rgb
+    return f'<span style="color:#{r:02x}{g:02x}{b:02x}">{mark}</span>&nbsp;{html.escape(text)}'
 
 
 def _checked(widget: QListWidget) -> list:
@@ -68,24 +87,31 @@ class MixingPanel(QWidget):
     preview_requested = Signal(object)  # WrinkleStatistics to synthesize with (unsaved)
     saved = Signal(object, str)  # the stored result and its URI
     error = Signal(str, str)
+    status = Signal(str)  # a short note for the status bar (region picking)
+    tint_changed = Signal(object)  # RGBA uint8 (N, N, 4) of the entry per region while picking, or None
 
     def __init__(self, library, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.library = library
         self.combos: list[EntryCombo] = []
         self.last: WrinkleStatistics | None = None
+        self.placement: Placement | None = None
+        self.tint_size = 0
+        self._tinted = False
         self.live = QCheckBox("Live")
         self.live.setToolTip("Preview on the face whenever a control changes")
         self._timer = QTimer(self)
         self._timer.setSingleShot(True)
         self._timer.setInterval(LIVE_DELAY_MS)
         self._timer.timeout.connect(self.preview)
+        self.live.toggled.connect(lambda on: on or self._timer.stop())
         layout = QVBoxLayout(self)
         self.tabs = QTabWidget()
         self.tabs.addTab(self._scale_tab(), "Scale")
         self.tabs.addTab(self._blend_tab(), "Blend")
         self.tabs.addTab(self._mix_tab(), "Mix")
         self.tabs.currentChanged.connect(lambda _i: self._changed())
+        self.tabs.currentChanged.connect(self._tab_changed)
         layout.addWidget(self.tabs, 1)
         self.recipe = QLabel("")
         self.recipe.setWordWrap(True)
@@ -200,7 +226,25 @@ class MixingPanel(QWidget):
         self.mix_table.setHorizontalHeaderLabels(["Region", "Entry"])
         self.mix_table.horizontalHeader().setSectionResizeMode(1, QHeaderView.ResizeMode.Stretch)
         self.mix_table.verticalHeader().hide()
+        self.mix_assign = EntryCombo(with_default=True)
+        self.mix_assign.setToolTip("The entry a clicked region takes")
+        self.mix_assign.currentIndexChanged.connect(lambda _i: self._update_tint())
+        self.combos.append(self.mix_assign)
+        self.pick_button = QPushButton(PICK_TEXT)
+        self.pick_button.setCheckable(True)
+        self.pick_button.setToolTip("Click regions on the 3D or 2D view to give them the Assign entry (Esc stops)")
+        self.pick_button.toggled.connect(lambda on: self.pick_button.setText(PICKING_TEXT if on else PICK_TEXT))
+        self.pick_button.toggled.connect(lambda _on: self._update_tint())
+        assign = QHBoxLayout()
+        assign.addWidget(self.mix_assign, 1)
+        assign.addWidget(self.pick_button)
+        self.legend = QLabel("")
+        self.legend.setWordWrap(True)
+        self.legend.setTextFormat(Qt.TextFormat.RichText)
+        self.legend.hide()
         form.addRow("Default", self.mix_default)
+        form.addRow("Assign", assign)
+        form.addRow(self.legend)
         form.addRow(self.mix_table)
         return tab
 
@@ -209,7 +253,62 @@ class MixingPanel(QWidget):
         for row in range(self.mix_table.rowCount()):
             if self.mix_table.item(row, 0).text() == region:
                 self.mix_table.cellWidget(row, 1).choose(uri)
-        self.tabs.setCurrentIndex(2)
+        self.tabs.setCurrentIndex(MIX_TAB)
+
+    # ---- region picking ------------------------------------------------------------
+
+    def set_face(self, placement: Placement, size: int) -> None:
+        """The face's template placement and map size, for picking and the region tint."""
+        self.placement, self.tint_size = placement, int(size)
+        self._update_tint()
+
+    def pick_at(self, uv: tuple[float, float] | None) -> None:
+        """Give the region under `uv` (a click in pick mode) to the Assign entry."""
+        if self.placement is None:
+            return
+        region = None if uv is None else region_at(self.placement, uv)
+        if region is None:
+            self.status.emit("no template region there: click on the face")
+            return
+        if region == MASKED_CELL:
+            self.status.emit("a masked cell: eyes, nose and mouth take no statistics")
+            return
+        rows = [self.mix_table.item(r, 0).text() for r in range(self.mix_table.rowCount())]
+        if region not in rows:
+            self.status.emit(f"region {region} is not in the mix table (open a store with entries first)")
+            return
+        self.set_mix_region(region, self.mix_assign.currentData())
+        self.mix_table.selectRow(rows.index(region))
+        self.status.emit(f"{region} takes {self.mix_assign.currentText()}")
+
+    def _mix_choices(self) -> list[tuple[str, str | None]]:
+        return [(self.mix_table.item(r, 0).text(), self.mix_table.cellWidget(r, 1).currentData())
+                for r in range(self.mix_table.rowCount())]
+
+    def _update_tint(self) -> None:
+        """Show (or hide) the entry each region takes, on the face and in the legend."""
+        if not (self.tabs.currentIndex() == MIX_TAB and self.pick_button.isChecked() and self.placement is not None):
+            if self._tinted:
+                self._tinted = False
+                self.legend.hide()
+                self.tint_changed.emit(None)
+            return
+        uris = self.library.entry_uris()
+        default = self.mix_default.currentData()
+        taken = {region: uris.index(uri) for region, uri in self._mix_choices()
+                 if uri is not None and uri != default and uri in uris}
+        assign = self.mix_assign.currentData()
+        used = sorted(set(taken.values()) | ({uris.index(assign)} if assign in uris and assign != default else set()))
+        items = [_swatch((221, 221, 221), "□", f"{_entry_name(default)} (default)")]
+        items += [_swatch(overlay.entry_color(i), "■", _entry_name(uris[i])) for i in used]
+        self.legend.setText("&nbsp;&nbsp; ".join(items))
+        self.legend.show()
+        self._tinted = True
+        self.tint_changed.emit(overlay.mix_tint(self.placement, self.tint_size, taken))
+
+    def _tab_changed(self, index: int) -> None:
+        if index != MIX_TAB:
+            self.pick_button.setChecked(False)
 
     # ---- entries -------------------------------------------------------------------
 
@@ -219,11 +318,11 @@ class MixingPanel(QWidget):
         for combo in self.combos:
             combo.fill(uris)
         reference = self._stats(uris[0]) if uris else None
-        if reference is None:
-            return
-        regions = sorted(set(reference.cell_regions) - {MASKED_REGION})
-        if [self.mix_table.item(r, 0).text() for r in range(self.mix_table.rowCount())] != regions:
-            self._fill_regions(regions, reference.n_scales)
+        if reference is not None:
+            regions = sorted(set(reference.cell_regions) - {MASKED_REGION})
+            if [self.mix_table.item(r, 0).text() for r in range(self.mix_table.rowCount())] != regions:
+                self._fill_regions(regions, reference.n_scales)
+        self._update_tint()
 
     def _fill_regions(self, regions: list[str], n_scales: int) -> None:
         for combo in [self.mix_table.cellWidget(r, 1) for r in range(self.mix_table.rowCount())]:
@@ -269,9 +368,7 @@ class MixingPanel(QWidget):
             rows = range(self.blend_table.rowCount())
             return operators.blend([(self.library.stats(self._uri(self.blend_table.cellWidget(r, 0))),
                                      self.blend_table.cellWidget(r, 1).value()) for r in rows])
-        choices = [(self.mix_table.item(r, 0).text(), self.mix_table.cellWidget(r, 1).currentData())
-                   for r in range(self.mix_table.rowCount())]
-        chosen = [(region, self.library.stats(uri)) for region, uri in choices if uri is not None]
+        chosen = [(region, self.library.stats(uri)) for region, uri in self._mix_choices() if uri is not None]
         return operators.mix(chosen, self.library.stats(self._uri(self.mix_default)))
 
     def _uri(self, combo: EntryCombo) -> str:
@@ -290,6 +387,7 @@ class MixingPanel(QWidget):
         return self.last
 
     def _changed(self) -> None:
+        self._update_tint()
         if self.live.isChecked():
             self._timer.start()
 

@@ -1,9 +1,12 @@
 """Project files (`*.wrinkles`, JSON) and the crash-recovery file.
 
-A project names its face (`"demo"` or `{"path", "landmarks", "size"}`) and statistics entry
-(`"demo"` or `STORE#NAME`), and holds the template placement, the stroke set (SPEC §12 format)
-and the session settings. Saves are atomic. The recovery file is the same format, written after
-every edit to the user data folder and removed on a clean exit.
+A project names its face (`"demo"` or `{"path", "landmarks", "size", "photo", "texture",
+"displacement", "uv", "flip_v", "flip_green"}`, all but "path" optional: the options of
+`facemaps.load_face`, kept as written; relative paths are relative to the project's folder) and
+statistics entry (`"demo"` or `STORE#NAME`), and
+holds the template placement, the stroke set (SPEC §12 format) and the session settings. Saves
+are atomic. The recovery file is the same format, written after every edit to the user data
+folder and removed on a clean exit.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from PySide6.QtCore import QStandardPaths
 
 from app.engine.atomic import atomic_write_text
 from app.engine.strokes import StrokeError, StrokeSet
+from app.ui.loader import face_load_options
 
 PROJECT_FORMAT = "wrinkle-project"
 PROJECT_VERSION = 1
@@ -60,6 +64,12 @@ def read_project(path: str | Path) -> tuple[dict[str, Any], StrokeSet]:
     face = doc.get("face")
     if face != "demo" and not (isinstance(face, dict) and isinstance(face.get("path"), str)):
         raise ProjectError(f"{path}: \"face\" must be \"demo\" or an object with a \"path\"")
+    if face != "demo":
+        try:
+            face_load_options(face, str(path))
+        except ValueError as exc:
+            raise ProjectError(str(exc)) from None
+        doc["face"] = _beside(face, path.parent)
     if not isinstance(doc.get("statistics"), str):
         raise ProjectError(f"{path}: \"statistics\" must be \"demo\" or STORE#NAME")
     if not isinstance(doc.get("settings", {}), dict):
@@ -71,6 +81,15 @@ def read_project(path: str | Path) -> tuple[dict[str, Any], StrokeSet]:
     except StrokeError as exc:
         raise ProjectError(str(exc)) from None
     return doc, strokes
+
+
+def _beside(face: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """Relative face, landmarks and texture paths are relative to the project's folder."""
+    out = dict(face)
+    for key in ("path", "landmarks", "texture"):
+        if isinstance(out.get(key), str) and not Path(out[key]).expanduser().is_absolute():
+            out[key] = str(folder / out[key])
+    return out
 
 
 def data_dir() -> Path:

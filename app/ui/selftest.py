@@ -20,17 +20,33 @@ from app.ui import synthetic
 
 READY_TIMEOUT_MS = 120_000
 SAMPLES = 80
+FOREHEAD_V = 0.84  # UV v across the template's forehead band
 
 
-def stroke_path(viewport, height: float = 0.17, left: float = 0.38, right: float = 0.62,
-                samples: int = SAMPLES) -> tuple[list[tuple[float, float]], list[float]]:
-    """Widget points across the face at `height` (fraction of the viewport from the top) with a
-    pressure that rises from light to firm, as an artist's stroke often does."""
+def stroke_path(viewport, height: float | None = None, left: float = 0.38, right: float = 0.62,
+                samples: int = SAMPLES, v: float = FOREHEAD_V) -> tuple[list[tuple[float, float]], list[float]]:
+    """Widget points across the face with a pressure that rises from light to firm, as an artist's
+    stroke often does: at `height` (fraction of the viewport from the top), or else on the row
+    where the face's UV v is `v` (the forehead by default) under the middle of the view."""
     w, h = viewport.width(), viewport.height()
+    if height is None:
+        height = row_at_v(viewport, v)
     xs = np.linspace(left * w, right * w, samples)
     ys = height * h + 0.01 * h * np.sin(np.linspace(0.0, np.pi, samples))
     pressures = np.linspace(0.15, 0.85, samples)
     return [(float(x), float(y)) for x, y in zip(xs, ys)], [float(p) for p in pressures]
+
+
+def row_at_v(viewport, v: float) -> float:
+    """The fraction of the viewport's height (from the top) where the face's UV v under the middle
+    column is nearest to `v` (found through the picking pass, as the pen would see it)."""
+    x, h = 0.5 * viewport.width(), viewport.height()
+    best = (np.inf, 0.3)
+    for y in range(0, h, 2):
+        uv = viewport.pick(x, float(y))
+        if uv is not None and abs(uv[1] - v) < best[0]:
+            best = (abs(uv[1] - v), y / h)
+    return best[1]
 
 
 def wait_ready(window, timeout_ms: int = READY_TIMEOUT_MS) -> bool:
@@ -103,7 +119,7 @@ def automation(window) -> None:
 
     count = int(os.environ.get(TEST_DRAW_ENV) or 0)
     for i in range(count):
-        points, pressures = stroke_path(window.viewport, height=0.15 + 0.04 * i, samples=30)
+        points, pressures = stroke_path(window.viewport, v=FOREHEAD_V - 0.03 * i, samples=30)
         synthetic.pen_stroke(window.viewport, points, pressures)
         settle(20)
     if count:

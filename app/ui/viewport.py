@@ -17,10 +17,25 @@ from pathlib import Path
 
 import numpy as np
 from PySide6.QtCore import QPointF, QSize, Qt, Signal
-from PySide6.QtGui import QImage, QMatrix4x4, QMouseEvent, QSurfaceFormat, QVector3D, QWheelEvent
-from PySide6.QtOpenGL import (QOpenGLBuffer, QOpenGLFramebufferObject, QOpenGLFramebufferObjectFormat,
-                              QOpenGLShader, QOpenGLShaderProgram, QOpenGLTexture, QOpenGLVersionFunctionsFactory,
-                              QOpenGLVersionProfile, QOpenGLVertexArrayObject)
+from PySide6.QtGui import (
+    QImage,
+    QMatrix4x4,
+    QMouseEvent,
+    QSurfaceFormat,
+    QVector3D,
+    QWheelEvent,
+)
+from PySide6.QtOpenGL import (
+    QOpenGLBuffer,
+    QOpenGLFramebufferObject,
+    QOpenGLFramebufferObjectFormat,
+    QOpenGLShader,
+    QOpenGLShaderProgram,
+    QOpenGLTexture,
+    QOpenGLVersionFunctionsFactory,
+    QOpenGLVersionProfile,
+    QOpenGLVertexArrayObject,
+)
 from PySide6.QtOpenGLWidgets import QOpenGLWidget
 
 SHADERS = Path(__file__).with_name("shaders")
@@ -40,6 +55,7 @@ ATTRIBUTES = ((0, 0, 3), (1, 3, 3), (2, 6, 3), (3, 9, 3), (4, 12, 2))  # locatio
 SKIN = (0.72, 0.52, 0.44)
 BACKGROUND_TOP = (0.20, 0.21, 0.24)
 BACKGROUND_BOTTOM = (0.07, 0.07, 0.08)
+FRAME_FILL = 0.55  # the home view's face takes this fraction of the viewport's height
 SPLIT_GRAB_PX = 6.0  # a left press this close to the split divider drags it
 
 
@@ -56,14 +72,23 @@ class Camera:
     """Orbit camera around a target: yaw/pitch in degrees, distance, vertical field of view."""
 
     def __init__(self) -> None:
+        self.home = (0.0, 0.0, 4.3, QVector3D(0.0, 0.05, 0.0))  # yaw, pitch, distance, target
         self.reset()
 
     def reset(self) -> None:
-        self.yaw = 0.0
-        self.pitch = 0.0
-        self.distance = 4.3
-        self.target = QVector3D(0.0, 0.05, 0.0)
+        """Back to the home view (framing the face, see `frame`)."""
+        self.yaw, self.pitch, self.distance, target = self.home
+        self.target = QVector3D(target)
         self.fov = 30.0
+
+    def frame(self, centre, normal, size: float, depth: float = 0.0) -> None:
+        """Make the home view face the face: turned about the vertical (faces are upright, y up as in
+        glTF) towards `normal`, at `centre`, far enough that a face `size` across whose front lies
+        `depth` before the centre fills `FRAME_FILL` of the height."""
+        yaw = math.degrees(math.atan2(-float(normal[0]), float(normal[2])))
+        distance = depth + 0.5 * size / (FRAME_FILL * math.tan(math.radians(self.fov / 2.0)))
+        self.home = (yaw, 0.0, distance, QVector3D(*(float(x) for x in centre)))
+        self.reset()
 
     def view(self) -> QMatrix4x4:
         m = QMatrix4x4()
@@ -207,6 +232,11 @@ class Viewport(QOpenGLWidget):
 
     def reset_camera(self) -> None:
         self.camera.reset()
+        self._camera_moved()
+
+    def frame_face(self, centre, normal, size: float, depth: float = 0.0) -> None:
+        """Home view on a face (`facemaps.face_view`), and go there."""
+        self.camera.frame(centre, normal, size, depth)
         self._camera_moved()
 
     def release_gl(self) -> None:

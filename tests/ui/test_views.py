@@ -59,7 +59,7 @@ def test_stroke_overlay_shows_drawn_and_in_progress_strokes_in_the_3d_view(windo
     assert not (diff & ~_near(points, diff.shape, 8)).any(), "and only along the stroke"
     assert shown[diff][:, 0].mean() > shown[diff][:, 2].mean() + 40, "in the warm thickness ramp"
 
-    live, pressures = stroke_path(vp, height=0.3, samples=60)  # dense: UV chords stay under the pen
+    live, pressures = stroke_path(vp, v=0.8, samples=60)  # dense: UV chords stay under the pen
     synthetic.send_tablet(vp, QEvent.Type.TabletPress, *live[0], pressures[0])
     for (x, y), p in zip(live[1:], pressures[1:]):
         synthetic.send_tablet(vp, QEvent.Type.TabletMove, x, y, p)

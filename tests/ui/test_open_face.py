@@ -1,0 +1,131 @@
+"""File › Open face…: the face form and dialog, opening a face as a new untitled drawing that
+keeps the statistics, importing a stroke set onto it, and never dropping unsaved strokes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PySide6.QtWidgets import QMessageBox
+
+from app.engine import demo, export
+from app.engine import strokes as st
+from app.engine import template as tpl
+from app.ui.face_form import DISPLACEMENT, MESH, PHOTO, FaceSourceForm, OpenFaceDialog
+from app.ui.selftest import settle, wait_ready
+
+pytestmark = pytest.mark.timeout(90)
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("open-face")
+    normals, mask = demo.demo_normals(256)
+    path = export.write_normal_map(folder / "other_face.png", normals, mask)
+    marks = folder / "other_face.landmarks.json"
+    marks.write_text(json.dumps({k: [0.9 * float(v[0]) + 0.06, 0.93 * float(v[1]) + 0.03]
+                                 for k, v in demo.demo_face(128).landmarks_uv.items()}))
+    grey = folder / "height.png"
+    from PIL import Image
+
+    Image.fromarray(np.full((16, 16), 128, dtype=np.uint8)).save(grey)
+    return path, marks, grey
+
+
+@pytest.fixture
+def second(qapp):
+    """A second main window on the demo face (the shared one keeps its face for other tests)."""
+    from app.ui.main_window import MainWindow
+
+    window = MainWindow(recovery=False)
+    window.show()
+    assert wait_ready(window, 60_000)
+    yield window
+    window.confirm_close = False
+    window.close()
+
+
+def test_the_face_form_makes_project_face_references(qapp, example, tmp_path):
+    form = FaceSourceForm()
+    with pytest.raises(ValueError, match="choose a face file"):
+        form.face_ref()
+    form.source.setText(str(tmp_path / "bust.glb"))
+    assert form.kind.currentText() == MESH, "a mesh is told by its suffix"
+    form.texture.setText(str(example[2]))
+    form.flip_v.setChecked(True)
+    form.uv_mode.setCurrentIndex(form.uv_mode.findData("own"))
+    form.strength.setValue(3.0)
+    form.size.setCurrentIndex(form.size.findData(512))
+    assert form.face_ref() == {"path": str(tmp_path / "bust.glb"), "size": 512, "texture": str(example[2]),
+                               "uv": "own", "flip_v": True}
+    assert form.texture_strength() == 3.0, "a grey texture is a displacement map with the strength"
+    form.source.setText(str(example[0]))
+    assert form.kind.currentText() != MESH
+    form.kind.setCurrentText(DISPLACEMENT)
+    assert form.face_ref()["displacement"] == 3.0
+    form.kind.setCurrentText(PHOTO)
+    form.landmarks.setText(str(example[1]))
+    assert form.face_ref() == {"path": str(example[0]), "size": 512, "landmarks": str(example[1]), "photo": True}
+
+
+def test_the_dialog_refuses_a_missing_file_in_one_line(qapp, tmp_path):
+    dialog = OpenFaceDialog()
+    dialog.form.source.setText(str(tmp_path / "nothing.png"))
+    dialog._accept()
+    assert dialog.ref is None and "nothing.png: no such file" in dialog.message.text()
+    dialog.close()
+
+
+def test_opening_a_face_starts_an_untitled_drawing_with_the_same_statistics_and_takes_a_stroke_set(second, example,
+                                                                                                  tmp_path):
+    window = second
+    window.confirm_close = False
+    source = window.session.placement
+    stats_ref = window.session.assets.stats_ref
+    window.session.replace_all(list(demo.demo_stroke_set().strokes), "demo strokes")
+    exported = tmp_path / "sketch.strokes.json"
+    st.save_stroke_set(window.session.stroke_set(), exported)
+    assert window.open_face({"path": str(example[0]), "landmarks": str(example[1]), "size": 256})
+    old = window.session
+    for _ in range(600):
+        settle(50)
+        if window.session is not old:
+            break
+    session = window.session
+    assert session is not old and session.size == 256 and session.strokes == []
+    assert session.assets.stats_ref == stats_ref and window.project_path is None
+    assert "Untitled (other_face.png)" in window.windowTitle()
+    window.import_strokes(exported)
+    drawn = st.load_stroke_set(exported).strokes
+    assert len(session.strokes) == len(drawn)
+    for before, after in zip(drawn, session.strokes):
+        cell_a, a_a, b_a = tpl.uv_to_cell_coords(source, before.points[:, :2])
+        cell_b, a_b, b_b = tpl.uv_to_cell_coords(session.placement, after.points[:, :2])
+        inside = (a_a > 0.01) & (a_a < 0.99) & (b_a > 0.01) & (b_a < 0.99)
+        assert np.array_equal(cell_a[inside], cell_b[inside])
+        assert np.allclose(a_a[inside], a_b[inside], atol=1e-6)
+
+
+@pytest.mark.parametrize("answer", ["cancel", "discard"])
+def test_unsaved_strokes_are_offered_for_saving_before_another_face_opens(second, example, monkeypatch, answer):
+    window = second
+    window.confirm_close = True
+    window.session.replace_all(list(demo.demo_stroke_set().strokes)[:2], "two strokes")
+    asked = []
+    button = QMessageBox.StandardButton.Cancel if answer == "cancel" else QMessageBox.StandardButton.Discard
+
+    def question(*args, **kwargs):
+        asked.append(args[2] if len(args) > 2 else "")
+        return button
+
+    monkeypatch.setattr(QMessageBox, "question", question)
+    session = window.session
+    opened = window.open_face({"path": str(example[0]), "size": 256})
+    assert asked and "save the project first" in asked[0]
+    if answer == "cancel":
+        assert not opened and not window.loading and window.session is session and len(session.strokes) == 2
+    else:
+        assert opened and window.loading
+        window.cancel_loading()
+    window.confirm_close = False
