@@ -96,17 +96,23 @@ def mixing_shot(window, folder: Path) -> None:
     save_small(window.grab(), DOCS / "screenshot_mixing.png", SMALL_BYTES)
 
 
+def _floating_extraction(window, height: int):
+    """The extraction dock floated over the window's corner, `height` px tall."""
+    dock = window.extraction_dock
+    dock.setFloating(True)
+    dock.resize(760, height)
+    dock.move(window.geometry().topLeft())
+    dock.show()
+    dock.raise_()
+    return dock
+
+
 def inspection_shot(window) -> None:
     """The extraction dock on the Lee Perry-Smith displacement map, scale 3, zoomed on the forehead."""
     from app.engine import conventions as cv
     from app.ui.selftest import settle
 
-    panel, dock = window.extraction, window.extraction_dock
-    dock.setFloating(True)
-    dock.resize(760, 790)
-    dock.move(window.geometry().topLeft())
-    dock.show()
-    dock.raise_()
+    panel, dock = window.extraction, _floating_extraction(window, 790)
     panel.source.setText(str(DATA / "Infinite-Level_02_Disp_NoSmoothUV-4096.jpg"))
     panel.kind.setCurrentIndex(1)
     panel.strength.setValue(4.0)
@@ -170,12 +176,7 @@ def placement_shot(window) -> None:
     eight landmarks, one dragged template vertex, the parameters unfolded."""
     from app.ui.selftest import settle
 
-    panel, dock = window.extraction, window.extraction_dock
-    dock.setFloating(True)
-    dock.resize(760, 900)
-    dock.move(window.geometry().topLeft())
-    dock.show()
-    dock.raise_()
+    panel, dock = window.extraction, _floating_extraction(window, 900)
     panel.source.setText(str(DATA / "Infinite-Level_02_Tangent_SmoothUV.jpg"))
     panel.kind.setCurrentIndex(0)
     panel.landmarks.setText(str(LANDMARKS))

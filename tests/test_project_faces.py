@@ -97,3 +97,22 @@ def test_relative_face_paths_are_read_relative_to_the_project_folder(tmp_path):
     assert doc["face"]["texture"] == str(folder / "tex" / "d.png")
     assert doc["face"]["landmarks"] == absolute
     assert json.loads(path.read_text())["face"]["path"] == "faces/head.glb", "the file keeps what was written"
+
+
+def test_inline_landmarks_and_placement_are_checked_when_the_project_is_read(tmp_path):
+    marks = {n: [float(p[0]), float(p[1])] for n, p in tpl.default_template().anchors.items()}
+    placement = tpl.placement_to_dict(tpl.place_template(tpl.default_template(), marks))
+    good = tmp_path / "good.wrinkles"
+    pj.save_project(good, _document({"path": "/faces/f.png", "landmarks": marks, "placement": placement}))
+    doc, _ = pj.read_project(good)
+    assert doc["face"]["landmarks"] == marks and doc["face"]["placement"] == placement
+    for name, face, fragment in [
+        ("nochin", {"path": "f.png", "landmarks": {k: v for k, v in marks.items() if k != "chin"}}, "'chin' is missing"),
+        ("short", {"path": "f.png", "placement": {**placement, "vertices": placement["vertices"][:5]}}, "5 vertices"),
+        ("number", {"path": "f.png", "landmarks": 3}, "a file path or {name: point}"),
+    ]:
+        path = tmp_path / f"{name}.wrinkles"
+        pj.save_project(path, _document(face))
+        with pytest.raises(pj.ProjectError) as info:
+            pj.read_project(path)
+        assert path.name in str(info.value) and fragment in str(info.value) and "\n" not in str(info.value)

@@ -59,6 +59,7 @@ class ExtractionPanel(QWidget):
     Inspect share one `JobBar`; placement edits are undone on the panel's own stack."""
 
     extracted = Signal(object, str)  # the stored statistics and its URI
+    draw_requested = Signal(object)  # a project face reference: draw on this face as placed here
     error = Signal(str, str)
 
     def __init__(self, library, parent: QWidget | None = None) -> None:
@@ -81,8 +82,12 @@ class ExtractionPanel(QWidget):
         self.extract_button.setToolTip("Extract the statistics and store them as the entry 'Save as'")
         self.extract_button.clicked.connect(self.extract)
         buttons = QHBoxLayout()
+        self.draw_button = QPushButton("Draw on this face")
+        self.draw_button.setToolTip("Open this face for drawing, with the landmarks and placement set here")
+        self.draw_button.clicked.connect(self.draw_here)
         buttons.addWidget(self.load_button)
         buttons.addWidget(self.extract_button)
+        buttons.addWidget(self.draw_button)
         self.scale = QSpinBox()
         self.scale.setRange(1, len(cv.SIGMAS_AT_1024))
         self.scale.setPrefix("scale ")
@@ -352,6 +357,34 @@ class ExtractionPanel(QWidget):
         self.editor.set_placement(placement, f"Load placement {Path(path).name}")
         return True
 
+    def face_ref(self) -> dict[str, Any]:
+        """The project face reference of the loaded face as placed here: the source and its options,
+        the landmarks inline (in the source's coordinates) and a hand-edited placement."""
+        face = self.face
+        if face is None:
+            raise ValueError("load a source face first")
+        ref = self.face_form.face_ref()
+        strength = self.face_form.texture_strength()
+        if strength is not None:
+            ref["displacement"] = strength
+        ref["size"] = face.size
+        if not self.editor.missing:
+            ref["landmarks"] = {n: [float(x) for x in p]
+                                for n, p in facemaps.source_landmarks(face, self.editor.marks).items()}
+        if face.placement.fit_info.get("edited") or face.placement.fit_info.get("method") == "loaded":
+            ref["placement"] = tpl.placement_to_dict(face.placement)
+        return ref
+
+    def draw_here(self) -> bool:
+        """Ask the window to open the loaded face for drawing (`draw_requested`)."""
+        try:
+            ref = self.face_ref()
+        except (ValueError, OSError) as exc:
+            self.error.emit("Draw on this face", str(exc))
+            return False
+        self.draw_requested.emit(ref)
+        return True
+
     def stop(self) -> None:
         self.bar.stop()
 
@@ -422,6 +455,7 @@ class ExtractionPanel(QWidget):
         idle, loaded = not self.bar.busy, self.face is not None
         self.load_button.setEnabled(idle)
         self.extract_button.setEnabled(idle and loaded)
+        self.draw_button.setEnabled(idle and loaded)
         self.inspect_button.setEnabled(idle and loaded)
         for action in (self.replace_action, self.clear_action, self.save_marks_action, self.save_placement_action,
                        self.load_placement_action):

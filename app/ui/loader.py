@@ -89,9 +89,10 @@ def _demo_stats(size: int, say: Callable[[float, str], None]):
 
 def face_load_options(face_ref: dict[str, Any], source: str = "face") -> dict[str, Any]:
     """`facemaps.load_face` keywords of a face reference `{"path", "landmarks", "size", "photo",
-    "texture", "displacement", "uv", "flip_v", "flip_green"}` (all but "path" optional; the
-    options of SPEC §12 `--size`, `--photo`, `--texture`, `--displacement`, `--uv`, `--flip-v`,
-    `--flip-green`).
+    "texture", "displacement", "uv", "flip_v", "flip_green", "placement"}` (all but "path"
+    optional; the options of SPEC §12 `--size`, `--photo`, `--texture`, `--displacement`, `--uv`,
+    `--flip-v`, `--flip-green`; "landmarks" a file or `{name: point}` in the source's coordinates,
+    "placement" a template placement dict that replaces the one made from the landmarks).
 
     Raises ValueError naming `source` and the key for a value of the wrong kind, so a hand-edited
     project fails with one clear message rather than deep in the loader.
@@ -99,9 +100,19 @@ def face_load_options(face_ref: dict[str, Any], source: str = "face") -> dict[st
     def bad(key: str, what: str) -> ValueError:
         return ValueError(f"{source}: face \"{key}\" must be {what}, not {face_ref[key]!r}")
 
-    for key in ("landmarks", "texture"):
-        if face_ref.get(key) is not None and not isinstance(face_ref[key], str):
-            raise bad(key, "a file path")
+    if face_ref.get("texture") is not None and not isinstance(face_ref["texture"], str):
+        raise bad("texture", "a file path")
+    marks = face_ref.get("landmarks")
+    if isinstance(marks, dict):
+        from app.engine.template import validate_landmarks
+
+        validate_landmarks(marks, source=f"{source}: face \"landmarks\"")
+    elif marks is not None and not isinstance(marks, str):
+        raise bad("landmarks", "a file path or {name: point}")
+    if face_ref.get("placement") is not None:
+        from app.engine.template import placement_from_dict
+
+        placement_from_dict(face_ref["placement"], source=f"{source}: face \"placement\"")
     size = face_ref.get("size")
     if size is not None and (isinstance(size, bool) or not isinstance(size, int) or not 16 <= size <= 16384):
         raise bad("size", "a whole number of pixels in 16..16384")
@@ -142,6 +153,10 @@ def load_assets(face_ref: Any, stats_ref: str,
         options = face_load_options(face_ref, name)
         say(0.05, f"loading {name}" + (f" with {Path(options['texture']).name}" if "texture" in options else ""))
         face = facemaps.load_face(face_ref["path"], face_ref.get("landmarks"), **options)
+        if face_ref.get("placement") is not None:  # placed by hand (dragged vertices)
+            from app.engine.template import placement_from_dict
+
+            face = dataclasses.replace(face, placement=placement_from_dict(face_ref["placement"], source=name))
     say(0.35, "statistics")
     if stats_ref == DEMO:
         stats, stats_store = _demo_stats(DEMO_SIZE, say)

@@ -111,6 +111,7 @@ class MainWindow(QMainWindow):
         self.library.error.connect(self._error)
         self.mixing.error.connect(self._error)
         self.extraction.error.connect(self._error)
+        self.extraction.draw_requested.connect(self.open_face)
         self.extraction.extracted.connect(lambda _stats, uri: self.statusBar().showMessage(
             f"extracted statistics entry {uri}", 6000))
         self.library.use_requested.connect(self.use_statistics)

@@ -1,9 +1,9 @@
 """Project files (`*.wrinkles`, JSON) and the crash-recovery file.
 
 A project names its face (`"demo"` or `{"path", "landmarks", "size", "photo", "texture",
-"displacement", "uv", "flip_v", "flip_green"}`, all but "path" optional: the options of
-`facemaps.load_face`, kept as written; relative paths are relative to the project's folder) and
-statistics entry (`"demo"` or `STORE#NAME`), and
+"displacement", "uv", "flip_v", "flip_green", "placement"}`, all but "path" optional: the
+options of `facemaps.load_face` (landmarks a file or inline), kept as written; relative paths are
+relative to the project's folder; see `loader.face_load_options`) and statistics entry (`"demo"` or `STORE#NAME`), and
 holds the template placement, the stroke set (SPEC §12 format) and the session settings. Saves
 are atomic. The recovery file is the same format, written after every edit to the user data
 folder and removed on a clean exit.

@@ -13,18 +13,6 @@ from stats_library import operators, recipes, registry
 pytestmark = pytest.mark.timeout(60)
 
 
-@pytest.fixture(scope="module")
-def store(main_window, tmp_path_factory):
-    """A store with entry A (the demo statistics) and B (A with a fainter forehead and stronger fine scales)."""
-    uri = f"h5:{tmp_path_factory.mktemp('library') / 'lib.h5'}"
-    a = main_window.session.assets.stats
-    b = operators.scale(operators.scale(a, 0.4, regions=["forehead"]), 1.8, scales=[2, 3, 4])
-    registry.put_entry(f"{uri}#A", a)
-    registry.put_entry(f"{uri}#B", b)
-    assert main_window.library.open_store(uri)
-    return uri
-
-
 @pytest.fixture
 def drawn(window):
     window.session.replace_all(list(demo.demo_stroke_set().strokes), "demo strokes")

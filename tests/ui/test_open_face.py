@@ -129,3 +129,39 @@ def test_unsaved_strokes_are_offered_for_saving_before_another_face_opens(second
         assert opened and window.loading
         window.cancel_loading()
     window.confirm_close = False
+
+
+def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(second, example, qtbot, tmp_path):
+    from app.ui import project as pj
+
+    window = second
+    window.confirm_close = False
+    panel = window.extraction
+    window.extraction_dock.show()
+    window.extraction_dock.raise_()
+    panel.source.setText(str(example[0]))
+    panel.landmarks.setText("")
+    panel.size.setCurrentIndex(panel.size.findData(256))
+    with qtbot.waitSignal(panel.bar.finished, timeout=60_000):
+        assert panel.load()
+    marks = {n: np.array(p) for n, p in json.loads(example[1].read_text()).items()}
+    for name in tpl.LANDMARK_NAMES:
+        panel.editor.set_landmark(name, marks[name])
+    v = panel.face.placement.vertices
+    panel.editor.move_vertex(6, 4, v[6, 4] + (0.01, -0.006))
+    placed = panel.face.placement.vertices.copy()
+    old = window.session
+    assert panel.draw_here()
+    for _ in range(600):
+        settle(50)
+        if window.session is not old:
+            break
+    session = window.session
+    assert session is not old and session.size == 256
+    assert np.array_equal(session.placement.vertices, placed), "the dragged vertex came along"
+    for name in tpl.LANDMARK_NAMES:
+        assert np.allclose(session.face.landmarks_uv[name], marks[name])
+    path = tmp_path / "placed.wrinkles"
+    assert window.save_to(path)
+    doc, _ = pj.read_project(path)
+    assert isinstance(doc["face"]["landmarks"], dict) and "placement" in doc["face"]
