@@ -99,3 +99,22 @@ def test_a_failing_placement_names_the_landmarks_file(tmp_path, marks):
     path.write_text(json.dumps(mirrored))
     with pytest.raises(tpl.LandmarkError, match=r"^mirrored\.json: they are mirrored"):
         facemaps.load_face(image, path, size=64)
+
+
+def test_image_kinds_are_guessed_from_their_colours(tmp_path):
+    from PIL import Image
+
+    rng = np.random.default_rng(5)
+    tilt = rng.normal(0.0, 0.15, (64, 64, 2))
+    normal = np.dstack([tilt, np.sqrt(1.0 - (tilt ** 2).sum(-1))])
+    Image.fromarray(((normal * 0.5 + 0.5) * 255).astype(np.uint8)).save(tmp_path / "n.png")
+    Image.fromarray(rng.integers(0, 255, (64, 64), dtype=np.uint8)).save(tmp_path / "h.png")
+    skin = np.broadcast_to(np.array([200, 150, 120], dtype=np.uint8), (64, 64, 3)).copy()
+    Image.fromarray(skin).save(tmp_path / "p.jpg")
+    assert facemaps.guess_image_kind(tmp_path / "n.png") == "normal-map"
+    assert facemaps.guess_image_kind(tmp_path / "h.png") == "displacement"
+    assert facemaps.guess_image_kind(tmp_path / "p.jpg") == "photo"
+    from app.engine.imagefiles import write_exr
+
+    write_exr(tmp_path / "g.exr", np.zeros((8, 8), np.float32))
+    assert facemaps.guess_image_kind(tmp_path / "g.exr") == "displacement"

@@ -858,6 +858,26 @@ def is_grey_image(path: str | os.PathLike) -> bool:
         return im.mode in ("1", "L", "LA", "I", "I;16", "I;16B", "F")
 
 
+def guess_image_kind(path: str | os.PathLike) -> str:
+    """What an image file most likely holds, from a small preview: "displacement" (one grey
+    channel), "normal-map" (colours clustered around (0.5, 0.5, 1): mostly blue-violet) or
+    "photo". A guess to preset a choice the user can change, never a refusal."""
+    if is_grey_image(path):
+        return "displacement"
+    if image_format(path) == "exr":
+        return "normal-map"
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im.draft("RGB", (64, 64))
+            rgb = np.asarray(im.convert("RGB").resize((32, 32)), dtype=np.float64) / 255.0
+    except (OSError, ValueError):
+        return "normal-map"
+    blueish = (rgb[..., 2] > 0.6) & (np.abs(rgb[..., 0] - 0.5) < 0.25) & (np.abs(rgb[..., 1] - 0.5) < 0.25)
+    return "normal-map" if blueish.mean() > 0.6 else "photo"
+
+
 def load_detail(path: str | os.PathLike, size: int, flip_green: bool = False,
                 displacement: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """A detail texture as tangent-space (normals, mask) at `size`, and how it was read.

@@ -26,6 +26,7 @@ from PySide6.QtWidgets import (
     QLabel,
     QLineEdit,
     QMenu,
+    QMessageBox,
     QPushButton,
     QSpinBox,
     QToolButton,
@@ -38,7 +39,7 @@ from app.engine import facemaps, previews, profiles
 from app.engine import template as tpl
 from app.ui.face_form import FaceSourceForm
 from app.ui.job_bar import JobBar
-from app.ui.loader import face_load_options
+from app.ui.loader import env_flag, face_load_options
 from app.ui.map_view import MapView
 from app.ui.placement_editor import TOOLS, PlacementEditor
 from stats_library import registry
@@ -108,6 +109,7 @@ class ExtractionPanel(QWidget):
         self.editor.changed.connect(self._face_changed)
         self.editor.message.connect(self._say)
         self.editor.reparametrize.connect(self._reparametrize)
+        self.editor.selected_changed.connect(lambda _name: self._update_marks())
         layout = QVBoxLayout(self)
         layout.addLayout(form)
         layout.addWidget(self._parameters())
@@ -161,8 +163,8 @@ class ExtractionPanel(QWidget):
         self.parameters_toggle = toggle
         return box
 
-    def _placement_tools(self) -> QHBoxLayout:
-        """One row: the three tools, the landmark the next click sets, a placement menu, undo and redo."""
+    def _placement_tools(self) -> QVBoxLayout:
+        """Two rows: the three tools with undo and redo; the landmark the next click sets and the placement menu."""
         self.tools = QButtonGroup(self)
         self.tools.setExclusive(True)
         row = QHBoxLayout()
@@ -178,10 +180,14 @@ class ExtractionPanel(QWidget):
         self.tools.idToggled.connect(lambda i, on: on and self.set_tool(TOOLS[i]))
         self.mark_choice = QComboBox()
         self.mark_choice.setToolTip("The landmark the next click sets (Pick landmarks tool)")
+        self.mark_choice.setSizeAdjustPolicy(QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon)
+        self.mark_choice.setMinimumContentsLength(12)
         for name in tpl.LANDMARK_NAMES:
             self.mark_choice.addItem(name, name)
         self.mark_choice.currentIndexChanged.connect(self._mark_chosen)
-        row.addWidget(self.mark_choice, 1)
+        second = QHBoxLayout()
+        second.addWidget(QLabel("Next landmark"))
+        second.addWidget(self.mark_choice, 1)
         menu = QMenu(self)
         self.replace_action = menu.addAction("Re-place on landmarks", self.editor.replace_from_landmarks)
         self.replace_action.setToolTip("Place the template afresh on the landmarks (drops dragged vertices)")
@@ -196,7 +202,8 @@ class ExtractionPanel(QWidget):
         placement.setText("Placement")
         placement.setMenu(menu)
         placement.setPopupMode(QToolButton.ToolButtonPopupMode.InstantPopup)
-        row.addWidget(placement)
+        second.addWidget(placement)
+        row.addStretch(1)
         self.undo_button = QToolButton()
         self.undo_button.setText("Undo")
         self.undo_button.clicked.connect(self.editor.undo.undo)
@@ -207,7 +214,10 @@ class ExtractionPanel(QWidget):
         self.editor.undo.redoTextChanged.connect(lambda t: self.redo_button.setToolTip(f"Redo {t}" if t else ""))
         row.addWidget(self.undo_button)
         row.addWidget(self.redo_button)
-        return row
+        rows = QVBoxLayout()
+        rows.addLayout(row)
+        rows.addLayout(second)
+        return rows
 
     # ---- actions -------------------------------------------------------------------
 
@@ -255,6 +265,14 @@ class ExtractionPanel(QWidget):
         face = self.face
         if face is None:
             self.error.emit("Extraction", "load a source face first")
+            return False
+        missing = self.editor.missing
+        if self.editor.marks and missing:
+            self.error.emit("Extraction", f"{8 - len(missing)} of 8 landmarks are set (missing: {', '.join(missing)});"
+                            " set the rest to place the template, or Clear landmarks")
+            return False
+        if not self.editor.marks and face.placement.fit_info.get("method") == "identity" and \
+                not self._confirm_canonical():
             return False
         folded = face.placement.non_convex_cells()
         if folded.size:
@@ -356,6 +374,18 @@ class ExtractionPanel(QWidget):
             return False
         self.editor.set_placement(placement, f"Load placement {Path(path).name}")
         return True
+
+    def _confirm_canonical(self) -> bool:
+        """Without landmarks the template sits in its canonical frame: right only for a map already
+        in that frame, so the user confirms (automation proceeds with a note)."""
+        if env_flag("WRINKLES_NO_DIALOGS"):
+            self._say("no landmarks: extracting with the template in its canonical frame")
+            return True
+        answer = QMessageBox.question(self, "Extract without landmarks?",
+                                      "No landmarks are set, so the template sits in its canonical frame; the "
+                                      "regions are right only if the face already lies in that frame.\n\n"
+                                      "Extract anyway? (Pick landmarks places the template on the face.)")
+        return answer == QMessageBox.StandardButton.Yes
 
     def face_ref(self) -> dict[str, Any]:
         """The project face reference of the loaded face as placed here: the source and its options,

@@ -34,6 +34,8 @@ NORMAL_MAP, DISPLACEMENT, MESH, PHOTO = KINDS
 SIZES = (256, 512, 1024, 2048)
 FACE_FILTER = "Faces (*.png *.jpg *.jpeg *.exr *.obj *.ply *.stl *.off *.glb *.gltf *.h5);;All files (*)"
 MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".glb", ".gltf"}
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".exr"}
+IMAGE_KINDS = {"normal-map": NORMAL_MAP, "displacement": DISPLACEMENT, "photo": PHOTO}
 
 
 def path_row(edit: QLineEdit, browse: Callable[[], None]) -> QHBoxLayout:
@@ -144,12 +146,13 @@ class FaceSourceForm(QWidget):
         self.changed.emit()
 
     def _guess_kind(self, text: str) -> None:
-        """Meshes are told by their suffix; an image keeps the image kind chosen (map, displacement, photo)."""
-        suffix = Path(text.strip()).suffix.lower()
-        if suffix in MESH_SUFFIXES:
+        """Preset the kind for a newly chosen file: meshes by their suffix, images by a look at
+        their colours (`facemaps.guess_image_kind`); the user can change it."""
+        path = Path(text.strip())
+        if path.suffix.lower() in MESH_SUFFIXES:
             self.kind.setCurrentText(MESH)
-        elif suffix and self.kind.currentText() == MESH:
-            self.kind.setCurrentText(NORMAL_MAP)
+        elif path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
+            self.kind.setCurrentText(IMAGE_KINDS[facemaps.guess_image_kind(path)])
 
     def _browse_source(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Face", "", FACE_FILTER)
@@ -184,6 +187,7 @@ class OpenFaceDialog(QDialog):
         layout.addWidget(self.form)
         layout.addWidget(self.message)
         layout.addWidget(buttons)
+        self.form.changed.connect(self.message.clear)
         self.resize(640, 200)
         self.ref: dict[str, Any] | None = None
 

@@ -31,16 +31,22 @@ HELP_HTML = """
 <h3>Statistics</h3>
 <ul>
 <li>Library dock: open stores by URI, preview entries as polar plots, “Use for drawing”.</li>
-<li>Mixing dock: scale, blend and per-region mix; preview on the face, save as a new entry.</li>
+<li>Mixing dock: scale, blend and per-region mix; preview on the face, save as a new entry. In the
+Mix tab, <i>Pick regions on face</i> gives the region under a click (3D view or 2D map) to the
+<i>Assign</i> entry; the face is tinted by entry; Esc stops picking.</li>
 <li>Extraction dock: load an example face (with a landmarks file or without), <i>Pick landmarks</i>
 (click the eight points; drag one to move it), <i>Drag vertices</i> of the template (folded cells
 turn red), Undo/Redo in the dock; inspect a scale (Θ, center-lines red, boundaries blue), extract
-into STORE#NAME. Faces from photos are approximate.</li>
+into STORE#NAME; <i>Draw on this face</i> opens it for drawing as placed. With focus in the dock,
+Ctrl+Z undoes placement edits (elsewhere it undoes the drawing). Faces from photos are approximate.</li>
 </ul>
 <h3>Files</h3>
 <ul>
+<li>File › Open face… (Ctrl+Shift+O): draw on another face — mesh, normal map, displacement or photo —
+with the same statistics; an unsaved drawing is offered for saving first.</li>
 <li>File › Export stroke set / Import stroke set: strokes move to another face through template cells.</li>
-<li>File › Export…: normal map (PNG16/EXR, OpenGL/DirectX), displacement (full/delta), displaced mesh.</li>
+<li>File › Export maps and mesh… (Ctrl+E): normal map (PNG16/EXR, OpenGL/DirectX), displacement
+(full/delta), displaced mesh.</li>
 <li>Projects autosave; after a crash the drawing is offered for recovery.</li>
 </ul>
 """

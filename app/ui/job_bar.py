@@ -93,7 +93,7 @@ class JobBar(QWidget):
             job.wait()
             job.deleteLater()
         self.cancel_button.setEnabled(False)
-        self.progress.setValue(100 if ok else 0)
+        self.progress.setValue(0)  # idle: an empty bar; the message says how the job ended
         self.message.setText(message)
         if then is not None:
             then()

@@ -14,7 +14,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from PySide6.QtCore import QLockFile, QSettings, Qt, QTimer, Signal
+import shiboken6
+from PySide6.QtCore import QEvent, QLockFile, QSettings, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QColor, QImage, QKeySequence, QPainter, QPen
 from PySide6.QtWidgets import (
     QApplication,
@@ -54,6 +55,8 @@ MAX_RECENT = 8
 OVERLAY_SIZE = 1024
 AUTO_RECOVER_ENV = "WRINKLES_AUTO_RECOVER"  # tests/automation: accept the recovery offer without asking
 MAP_DOCK_FRACTION = 0.3
+MAP_ONLY_FRACTION = 0.6  # the map's share of the width when the face has no mesh to show
+VIEWPORT_MIN_PX, NO_MESH_VIEWPORT_PX = 320, 140
 APPROXIMATE_TEXT = "⚠ approximate face (from a photo): shapes are estimated, not measured"
 
 
@@ -75,12 +78,21 @@ class MainWindow(QMainWindow):
         self._loader: Loader | None = None
         self._cancelled: list[Loader] = []  # cancelled loads still finishing their current step
         self._pending: dict[str, Any] = {}
+        self._load_started = self.started
         self.overlay: StrokeOverlay | None = None
         self.setWindowTitle("Wrinkle Studio")
         self.resize(1280, 800)
 
         self.viewport = Viewport(self)
         self.setCentralWidget(self.viewport)
+        self.no_mesh_label = QLabel("This face has no mesh (a map or a photo): draw on it in the 2D map view (Ctrl+M).",
+                                    self.viewport)
+        self.no_mesh_label.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.no_mesh_label.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents, True)
+        self.no_mesh_label.setWordWrap(True)
+        self.no_mesh_label.setStyleSheet("color: #b8b8bc; font-size: 15px; background: transparent;")
+        self.no_mesh_label.hide()
+        self.viewport.installEventFilter(self)
         self.pen = PenInput(self.viewport, self, passthrough=lambda x, _y: self.viewport.split_hit(x))
         self.map_view = MapView()
         self.map_pen = PenInput(self.map_view.canvas, self, pick=self.map_view.pick)
@@ -122,7 +134,7 @@ class MainWindow(QMainWindow):
         self.picker.picked.connect(self.mixing.pick_at)
         self.mixing.status.connect(lambda message: self.statusBar().showMessage(message, 6000))
         self.mixing.tint_changed.connect(self._show_mix_tint)
-        self.mixing_dock.visibilityChanged.connect(lambda shown: shown or self.mixing.pick_button.setChecked(False))
+        self.mixing_dock.visibilityChanged.connect(self._mixing_shown)
         self.map_dock = QDockWidget("Map (2D)", self)
         self.map_dock.setObjectName("map-dock")
         self.map_dock.setWidget(self.map_view)
@@ -130,6 +142,7 @@ class MainWindow(QMainWindow):
         self.map_dock.hide()
         self.map_dock.visibilityChanged.connect(self._map_shown)
         self._map_sized = False
+        self._map_opened_for_face = False
         self.panel.apply_brush_settings({k: self.settings.value(f"brush/{k}") for k in
                                          ("mouse_pressure", "smoothing", "spacing_px", "mirror")
                                          if self.settings.value(f"brush/{k}") is not None})
@@ -177,6 +190,11 @@ class MainWindow(QMainWindow):
             self._load(DEMO, DEMO, None)
         for path in crashed:
             self._set_aside(path)
+
+    def eventFilter(self, watched, event) -> bool:
+        if watched is self.viewport and event.type() == QEvent.Type.Resize:
+            self.no_mesh_label.setGeometry(self.viewport.rect())
+        return False
 
     def _dock(self, title: str, name: str, widget) -> QDockWidget:
         dock = QDockWidget(title, self)
@@ -227,7 +245,7 @@ class MainWindow(QMainWindow):
                                           checkable=True, checked=True)
         self.split_action = self._action(view, "&Split A/B view (original | result)", self._toggle_split, "Ctrl+D",
                                          checkable=True)
-        self.strokes_action = self._action(view, "&Stroke overlay (colour = thickness)", self.viewport.set_show_strokes,
+        self.strokes_action = self._action(view, "&Stroke overlay (colour = thickness)", self._show_strokes,
                                            "Ctrl+K", checkable=True, checked=True)
         self.overlay_action = self._action(view, "&Template overlay", self._toggle_overlay, "Ctrl+G", checkable=True)
         self.map_action = self.map_dock.toggleViewAction()
@@ -280,6 +298,7 @@ class MainWindow(QMainWindow):
             self._error("Open", "another face is still loading; cancel it or try again when it is ready")
             return
         self._pending = pending or {}
+        self._load_started = time.perf_counter()
         self.progress.show()
         self.cancel_button.show()
         self.progress.setValue(0)
@@ -338,8 +357,10 @@ class MainWindow(QMainWindow):
         self._bind(session)
         self.panel.apply_brush_settings(settings)
         self._loading_done()
-        self.ready_after = time.perf_counter() - self.started
-        self.statusBar().showMessage(f"ready in {self.ready_after:.1f} s — draw on the face with the pen "
+        if self.ready_after is None:
+            self.ready_after = time.perf_counter() - self.started  # start-up: window to drawable
+        took = time.perf_counter() - self._load_started
+        self.statusBar().showMessage(f"ready in {took:.1f} s — draw on the face with the pen "
                                      "(or the left mouse button)", 8000)
         if self.recovered:
             session.undo.resetClean()
@@ -364,10 +385,21 @@ class MainWindow(QMainWindow):
             old.deleteLater()
         self.pen.session = self.map_pen.session = session
         mesh = session.face.mesh
+        self.no_mesh_label.setVisible(mesh is None)
+        self.split_action.setEnabled(mesh is not None)
         if mesh is None:
+            self.split_action.setChecked(False)
             self.viewport.clear_mesh()
-            self.map_dock.show()
+            self.viewport.setMinimumWidth(NO_MESH_VIEWPORT_PX)
+            if not self.map_dock.isVisible():
+                self._map_opened_for_face = True
+                self.map_dock.show()
+            self.resizeDocks([self.map_dock], [int(self.width() * MAP_ONLY_FRACTION)], Qt.Orientation.Horizontal)
         else:
+            self.viewport.setMinimumWidth(VIEWPORT_MIN_PX)
+            if self._map_opened_for_face:  # opened for a face without a mesh, not by the user
+                self.map_dock.hide()
+            self._map_opened_for_face = False
             self.viewport.set_mesh(mesh.vertices, mesh.faces, mesh.uv, session.assets.normal,
                                    session.assets.tangent_u, session.assets.tangent_v)
             self.viewport.frame_face(*facemaps.face_view(session.face))
@@ -426,6 +458,16 @@ class MainWindow(QMainWindow):
         if box is not None:
             self.viewport.update_stroke_overlay(self.overlay.image, box)
             self.map_view.set_overlay(self.overlay.image)
+
+    def _mixing_shown(self, shown: bool) -> None:
+        """Region picking stops when the mixing dock is hidden or tabbed away."""
+        if not shown and shiboken6.isValid(self.mixing):
+            self.mixing.pick_button.setChecked(False)
+
+    def _show_strokes(self, on: bool) -> None:
+        """The stroke overlay on the 3D view and the 2D map alike."""
+        self.viewport.set_show_strokes(on)
+        self.map_view.strokes.setVisible(on)
 
     def _toggle_split(self, on: bool) -> None:
         self.viewport.set_split(0.5 if on else None)

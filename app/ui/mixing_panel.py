@@ -105,6 +105,9 @@ class MixingPanel(QWidget):
         self._timer.setInterval(LIVE_DELAY_MS)
         self._timer.timeout.connect(self.preview)
         self.live.toggled.connect(lambda on: on or self._timer.stop())
+        self.recipe = QLabel("")  # before the tabs: building them already reports changes
+        self.recipe.setWordWrap(True)
+        self.recipe.setStyleSheet("color: #aaa;")
         layout = QVBoxLayout(self)
         self.tabs = QTabWidget()
         self.tabs.addTab(self._scale_tab(), "Scale")
@@ -113,9 +116,6 @@ class MixingPanel(QWidget):
         self.tabs.currentChanged.connect(lambda _i: self._changed())
         self.tabs.currentChanged.connect(self._tab_changed)
         layout.addWidget(self.tabs, 1)
-        self.recipe = QLabel("")
-        self.recipe.setWordWrap(True)
-        self.recipe.setStyleSheet("color: #aaa;")
         layout.addWidget(self.recipe)
         row = QHBoxLayout()
         self.preview_button = QPushButton("Preview on face")
@@ -376,20 +376,35 @@ class MixingPanel(QWidget):
             raise StatisticsError("no library entry is chosen (open a store first)")
         return combo.currentData()
 
-    def _compute(self) -> WrinkleStatistics | None:
+    def _compute(self, quiet: bool = False) -> WrinkleStatistics | None:
+        """The current result, its recipe shown under the tabs (entry names; full URIs in the tooltip);
+        a failure is shown there too, and reported unless `quiet`."""
         try:
             self.last = self.result()
         except (StatisticsError, StoreError, OSError) as exc:
-            self.recipe.setText(f"⚠ {exc}")
-            self.error.emit("Mix statistics", str(exc))
+            self.last = None
+            self.recipe.setText(f"⚠ {self._short(str(exc))}")
+            self.recipe.setToolTip(str(exc))
+            if not quiet:
+                self.error.emit("Mix statistics", self._short(str(exc)))
             return None
-        self.recipe.setText(format_recipe(self.last.provenance))
+        text = format_recipe(self.last.provenance)
+        self.recipe.setText(self._short(text))
+        self.recipe.setToolTip(text)
         return self.last
+
+    def _short(self, text: str) -> str:
+        """`text` with each library entry's `STORE#NAME` written as its NAME (for reading, not for parsing)."""
+        for uri in sorted(self.library.entry_uris(), key=len, reverse=True):
+            text = text.replace(uri, uri.rpartition("#")[2])
+        return text
 
     def _changed(self) -> None:
         self._update_tint()
         if self.live.isChecked():
             self._timer.start()
+        else:
+            self._compute(quiet=True)  # the recipe, or why it cannot be made, as soon as a control changes
 
     def preview(self) -> None:
         """Synthesize the face's strokes with the current result (nothing is saved)."""
@@ -404,6 +419,9 @@ class MixingPanel(QWidget):
         if stats is None:
             return
         try:
+            store, name = registry.split_entry_uri(uri)
+            if name in registry.open_store(store).list():
+                raise StoreError(f"entry '{name}' exists already; choose another name")
             registry.put_entry(uri, stats)
         except (StoreError, StatisticsError, OSError) as exc:
             self.error.emit("Save statistics entry", f"{uri or 'no target'}: {exc}")

@@ -51,6 +51,7 @@ class PlacementEditor(QObject):
     changed = Signal(object)  # the face maps after an edit, undo or redo
     reparametrize = Signal(object)  # {name: xyz}: re-load the mesh over the ellipsoid with these
     message = Signal(str)  # one line for the user (why nothing changed, what to do next)
+    selected_changed = Signal(str)  # the landmark the next click sets
 
     def __init__(self, view, parent: QObject | None = None) -> None:
         super().__init__(parent)
@@ -99,6 +100,7 @@ class PlacementEditor(QObject):
         """The landmark the next click sets."""
         self.selected = name
         self.redraw()
+        self.selected_changed.emit(name)
 
     @property
     def missing(self) -> list[str]:
@@ -166,6 +168,7 @@ class PlacementEditor(QObject):
         """Start picking all eight afresh (the placement stays until they are all set)."""
         self._push((self.face, {}), "Clear landmarks")
         self.select(tpl.LANDMARK_NAMES[0])
+        self.message.emit(f"landmarks cleared: click {tpl.LANDMARK_NAMES[0]} first (the template stays until all are set)")
 
     # ---- pointer -------------------------------------------------------------------
 
@@ -194,6 +197,7 @@ class PlacementEditor(QObject):
         return True
 
     def _press(self, x: float, y: float) -> bool:
+        self.view.canvas.setFocus(Qt.FocusReason.MouseFocusReason)  # Ctrl+Z now undoes these edits
         uv = self.view.pick(x, y)
         if uv is None:
             self.message.emit("outside the map")
@@ -203,7 +207,9 @@ class PlacementEditor(QObject):
             near = [(float(np.hypot(*(p - uv))), n) for n, p in self.marks.items()]
             hit = min(near) if near else None
             name = hit[1] if hit is not None and hit[0] <= radius else self.selected
-            self.selected = name
+            if name != self.selected:
+                self.selected = name
+                self.selected_changed.emit(name)
             self._grab = ("landmark", name)
         else:
             vertex = tpl.nearest_vertex(self.face.placement, uv, radius)

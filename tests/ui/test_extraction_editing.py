@@ -69,6 +69,7 @@ def _pick_all(panel, marks) -> None:
     panel.set_tool("landmarks")
     for name in tpl.LANDMARK_NAMES:
         assert panel.editor.selected == name, "the next unset landmark is selected after each click"
+        assert panel.mark_choice.currentData() == name, "the chooser shows the landmark the next click sets"
         _click(panel, marks[name])
 
 
@@ -278,3 +279,16 @@ def test_ctrl_z_undoes_the_placement_while_the_dock_has_focus_and_the_drawing_el
     assert len(panel.editor.marks) == 7 and window.session.undo.index() == drawing_steps
     window.redo_action.trigger()
     assert len(panel.editor.marks) == 8
+
+
+def test_extraction_waits_for_all_eight_landmarks_once_picking_has_begun(panel, example, tmp_path):
+    panel.set_tool("landmarks")
+    for name in tpl.LANDMARK_NAMES[:3]:
+        _click(panel, example[1][name])
+    errors = []
+    panel.error.connect(lambda title, message: errors.append(message))
+    uri = f"dir:{tmp_path / 'lib'}#partial"
+    panel.target.setText(uri)
+    assert not panel.extract()
+    assert errors and "3 of 8 landmarks" in errors[-1] and "nose_tip" in errors[-1]
+    assert not (tmp_path / "lib").exists() or registry.open_store(f"dir:{tmp_path / 'lib'}").list() == []

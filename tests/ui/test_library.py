@@ -93,7 +93,10 @@ def test_saving_writes_an_entry_whose_recipe_re_evaluates_to_the_same_arrays(dra
     assert f"{store}#halfway" in window.library.entry_uris()
     assert window.session.stats_uri == f"{store}#halfway", "the preview on the face is now that entry"
     mixing.save_button.click()
-    assert "exists" in window.statusBar().currentMessage() or "already" in window.statusBar().currentMessage()
+    message = window.statusBar().currentMessage()
+    assert "'halfway' exists already; choose another name" in message and "overwrite" not in message
+    assert mixing.recipe.text().startswith("blend(0.5 × A, 0.5 × B)"), "the recipe reads in entry names"
+    assert store in mixing.recipe.toolTip(), "the tooltip keeps the full URIs"
 
 
 def test_a_bad_store_uri_gives_a_one_line_message(window):

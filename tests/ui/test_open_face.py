@@ -96,6 +96,9 @@ def test_opening_a_face_starts_an_untitled_drawing_with_the_same_statistics_and_
     assert session is not old and session.size == 256 and session.strokes == []
     assert session.assets.stats_ref == stats_ref and window.project_path is None
     assert "Untitled (other_face.png)" in window.windowTitle()
+    assert session.face.mesh is None and window.no_mesh_label.isVisible() and window.map_dock.isVisible()
+    assert not window.split_action.isEnabled(), "no split view without a mesh to show"
+    assert window.width() <= window.screen().availableGeometry().width()
     window.import_strokes(exported)
     drawn = st.load_stroke_set(exported).strokes
     assert len(session.strokes) == len(drawn)
@@ -105,6 +108,9 @@ def test_opening_a_face_starts_an_untitled_drawing_with_the_same_statistics_and_
         inside = (a_a > 0.01) & (a_a < 0.99) & (b_a > 0.01) & (b_a < 0.99)
         assert np.array_equal(cell_a[inside], cell_b[inside])
         assert np.allclose(a_a[inside], a_b[inside], atol=1e-6)
+    window.strokes_action.setChecked(False)
+    assert not window.map_view.strokes.isVisible(), "the stroke overlay toggle covers the 2D map"
+    window.strokes_action.setChecked(True)
 
 
 @pytest.mark.parametrize("answer", ["cancel", "discard"])

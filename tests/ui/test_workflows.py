@@ -234,6 +234,7 @@ def test_help_page_opens_and_covers_the_workflows(window):
     settle(20)
     text = window.help_window.findChild(QTextBrowser).toPlainText()
     assert window.help_window.isVisible()
-    for topic in ("eraser", "Tablet test", "Extraction dock", "Export…", "Import stroke set"):
+    for topic in ("eraser", "Tablet test", "Extraction dock", "Export maps and mesh…", "Import stroke set",
+                  "Open face…", "Pick regions on face", "Pick landmarks"):
         assert topic in text
     window.help_window.close()
