@@ -4,7 +4,8 @@ drawn through the session, grazing light; `split` the split A/B view beside the 
 `mixing` the Mixing dock blending two entries, previewed on the face; `inspection` the extraction
 dock's Fig. 7-style view (Θ_s, center-lines red, boundaries blue) of the Lee Perry-Smith forehead;
 `placement` the same dock placing the template by hand (landmarks, a dragged vertex, parameters);
-`mix_picking` the Mix tab picking regions on the face, tinted by the entry each region takes."""
+`mix_picking` the Mix tab picking regions on the face, tinted by the entry each region takes;
+`surface` the dock's 3D view picking landmarks on a mesh taken as a bare scan."""
 
 from __future__ import annotations
 
@@ -197,6 +198,42 @@ def placement_shot(window) -> None:
     dock.setFloating(False)
 
 
+def surface_shot(window) -> None:
+    """The extraction dock's 3D view on the Lee Perry-Smith mesh taken as a bare scan (no UVs
+    used, no landmarks): five of the eight landmarks clicked on its surface, zoomed on the face."""
+    import json
+
+    import numpy as np
+
+    from app.ui import synthetic
+    from app.ui.selftest import settle
+
+    panel, dock = window.extraction, _floating_extraction(window, 900)
+    panel.source.setText(str(DATA / "LeePerrySmith.glb"))
+    panel.kind.setCurrentText("Mesh")
+    panel.uv_mode.setCurrentIndex(panel.uv_mode.findData("ellipsoid"))
+    panel.landmarks.setText("")
+    panel.size.setCurrentIndex(panel.size.findData(512))
+    panel.load()
+    while panel.bar.busy:
+        settle(50)
+    camera = panel.view3d.camera
+    camera.target.setY(1.3)
+    camera.distance *= 0.45
+    panel.view3d._camera_moved()
+    settle(300)
+    marks = json.loads((DOCS.parent / "tests" / "data" / "leeperrysmith_landmarks_xyz.json").read_text())
+    for name in ("eye_outer_L", "eye_inner_L", "eye_inner_R", "eye_outer_R", "nose_tip"):
+        x, y = panel.view3d.project(np.array([marks[name]]))[0]
+        synthetic.mouse_stroke(panel.view3d, [(x, y)])
+        settle(30)
+    settle(300)
+    save_small(dock.grab(), DOCS / "screenshot_surface_landmarks.png", SMALL_BYTES)
+    panel.set_tool("navigate")
+    panel.uv_mode.setCurrentIndex(0)
+    dock.setFloating(False)
+
+
 def main() -> int:
     import os
     import tempfile
@@ -207,7 +244,8 @@ def main() -> int:
     from app.ui.main_window import MainWindow
     from app.ui.selftest import wait_ready
 
-    names = set(sys.argv[1:]) or {"main", "split", "mixing", "inspection", "placement", "mix_picking"}
+    names = set(sys.argv[1:]) or {"main", "split", "mixing", "inspection", "placement", "mix_picking",
+                                     "surface"}
     application()
     window = MainWindow(recovery=False)
     window.show()
@@ -218,7 +256,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as folder:
         for name, shot in (("main", main_window_shot), ("split", split_shot),
                            ("mixing", lambda w: mixing_shot(w, Path(folder))), ("inspection", inspection_shot),
-                           ("placement", placement_shot), ("mix_picking", lambda w: mix_picking_shot(w, Path(folder)))):
+                           ("placement", placement_shot), ("mix_picking", lambda w: mix_picking_shot(w, Path(folder))),
+                           ("surface", surface_shot)):
             if name in names:
                 shot(window)
         window.confirm_close = False

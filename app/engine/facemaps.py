@@ -634,6 +634,30 @@ class MeshData:
     vertex_normals: np.ndarray  # (V, 3) float64
 
 
+def surface_mesh(mesh) -> MeshData:
+    """A mesh as it is, before any face maps: to look at and pick landmarks on in 3D (a scan
+    without UVs needs its landmarks before it can be parametrized). `uv` is zero."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    return MeshData(vertices, np.asarray(mesh.faces, dtype=np.int64), np.zeros((len(vertices), 2)),
+                    vertex_normals(mesh))
+
+
+def surface_frames(mesh: MeshData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-vertex (N̂, T̂, B̂) for shading a mesh without UVs: its normals and any tangents
+    perpendicular to them (with a flat detail map, shading follows the normals alone)."""
+    normal = _unit(np.asarray(mesh.vertex_normals, dtype=np.float64))
+    helper = np.where(np.abs(normal[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    tangent = _unit(np.cross(helper, normal))
+    return normal, tangent, np.cross(normal, tangent)
+
+
+def surface_view(mesh: MeshData) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """`face_view` of a bare mesh: its bounding box's centre, +z as the front, its size."""
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    centre = 0.5 * (lo + hi)
+    return centre, np.array([0.0, 0.0, 1.0]), float(max(hi[0] - lo[0], hi[1] - lo[1], 1e-6)), float(hi[2] - centre[2])
+
+
 @dataclasses.dataclass(eq=False)
 class FaceMaps:
     """Everything the engine needs of one face (SPEC §2 output).
@@ -700,17 +724,27 @@ def with_landmarks(maps: FaceMaps, landmarks_uv: Mapping[str, Any]) -> FaceMaps:
 def surface_landmarks(maps: FaceMaps, landmarks_uv: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """The 3D points (the mesh's own frame) under UV landmarks of mesh face maps: each is the
     surface position of the nearest covered texel. Raises `LandmarkError` off the face."""
+    marks = tpl.validate_landmarks(landmarks_uv, dim=2)
+    points = surface_points(maps, np.stack([marks[n] for n in tpl.LANDMARK_NAMES]))
+    for name, point, (u, v) in zip(tpl.LANDMARK_NAMES, points, (marks[n] for n in tpl.LANDMARK_NAMES)):
+        if np.isnan(point).any():
+            raise tpl.LandmarkError(f"landmarks: '{name}' at ({u:.3f}, {v:.3f}) is not on the face")
+    return dict(zip(tpl.LANDMARK_NAMES, points))
+
+
+def surface_points(maps: FaceMaps, uv: np.ndarray) -> np.ndarray:
+    """Surface positions `(K, 3)` (the mesh's own frame) under UV points `(K, 2)`: each the position
+    of the nearest covered texel, NaN where none lies within two pixels."""
     if maps.positions is None:
         raise FaceMapsError("these face maps have no surface positions (not made from a mesh)")
-    marks = tpl.validate_landmarks(landmarks_uv, dim=2)
     rows, cols = np.nonzero(maps.mask)
-    out = {}
-    for name, (u, v) in marks.items():
-        r, c = conventions.uv_to_pixel(np.float64(u), np.float64(v), maps.size)
-        k = int(np.argmin((rows - r) ** 2 + (cols - c) ** 2))
-        if (rows[k] - r) ** 2 + (cols[k] - c) ** 2 > 4.0:
-            raise tpl.LandmarkError(f"landmarks: '{name}' at ({u:.3f}, {v:.3f}) is not on the face")
-        out[name] = maps.positions[rows[k], cols[k]].astype(np.float64)
+    out = np.full((len(uv), 3), np.nan)
+    for k, (u, v) in enumerate(np.asarray(uv, dtype=np.float64).reshape(-1, 2)):
+        r, c = conventions.uv_to_pixel(u, v, maps.size)
+        d2 = (rows - r) ** 2 + (cols - c) ** 2
+        i = int(np.argmin(d2))
+        if d2[i] <= 4.0:
+            out[k] = maps.positions[rows[i], cols[i]]
     return out
 
 

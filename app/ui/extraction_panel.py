@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import shiboken6
 from PySide6.QtCore import Qt, Signal
 from PySide6.QtWidgets import (
@@ -29,6 +30,7 @@ from PySide6.QtWidgets import (
     QMessageBox,
     QPushButton,
     QSpinBox,
+    QStackedWidget,
     QToolButton,
     QVBoxLayout,
     QWidget,
@@ -37,11 +39,12 @@ from PySide6.QtWidgets import (
 from app.engine import conventions as cv
 from app.engine import facemaps, previews, profiles
 from app.engine import template as tpl
-from app.ui.face_form import FaceSourceForm
+from app.ui.face_form import MESH, FaceSourceForm
 from app.ui.job_bar import JobBar
 from app.ui.loader import env_flag, face_load_options
 from app.ui.map_view import MapView
-from app.ui.placement_editor import TOOLS, PlacementEditor
+from app.ui.placement_editor import TOOLS, PlacementEditor, SurfaceMarkers, SurfacePicker
+from app.ui.viewport import Viewport
 from stats_library import registry
 from stats_library.errors import StoreError
 
@@ -51,6 +54,7 @@ TOOL_TIPS = {"navigate": "Left-drag pans, wheel zooms",
              "landmarks": "Click to set the selected landmark (the next unset one follows); drag one to move it",
              "vertices": "Drag a template grid corner; folded cells turn red"}
 SAVE_AT = 0.97
+FLAT_MAP = np.tile(np.array([0.0, 0.0, 1.0], dtype=np.float32), (4, 4, 1))  # a bare mesh shades by its normals
 
 Say = Callable[[float, str], None]
 
@@ -105,11 +109,18 @@ class ExtractionPanel(QWidget):
         self.info.setWordWrap(True)
         self.view = MapView()
         self.view.setMinimumHeight(260)
+        self.view3d = Viewport()
+        self.view3d.setMinimumSize(200, 260)
+        self.views = QStackedWidget()
+        self.views.addWidget(self.view)
+        self.views.addWidget(self.view3d)
         self.editor = PlacementEditor(self.view, self)
         self.editor.changed.connect(self._face_changed)
         self.editor.message.connect(self._say)
         self.editor.reparametrize.connect(self._reparametrize)
         self.editor.selected_changed.connect(lambda _name: self._update_marks())
+        self.surface_picker = SurfacePicker(self.view3d, self.editor, self)
+        self.markers = SurfaceMarkers(self.view3d, self.editor)
         layout = QVBoxLayout(self)
         layout.addLayout(form)
         layout.addWidget(self._parameters())
@@ -118,7 +129,7 @@ class ExtractionPanel(QWidget):
         layout.addWidget(self.bar)
         layout.addWidget(self.info)
         layout.addLayout(self._placement_tools())
-        layout.addWidget(self.view, 1)
+        layout.addWidget(self.views, 1)
         self.editor.undo.indexChanged.connect(self._history_changed)
         self._enable()
 
@@ -186,6 +197,18 @@ class ExtractionPanel(QWidget):
             self.mark_choice.addItem(name, name)
         self.mark_choice.currentIndexChanged.connect(self._mark_chosen)
         second = QHBoxLayout()
+        self.view_buttons = QButtonGroup(self)
+        for i, label in enumerate(("2D map", "3D")):
+            button = QToolButton()
+            button.setText(label)
+            button.setCheckable(True)
+            button.setChecked(i == 0)
+            button.setStyleSheet(CHECKED_TOOL_STYLE)
+            button.setToolTip("The map: landmarks, template vertices" if i == 0 else
+                              "The mesh: click landmarks on its surface (right-drag orbits, wheel zooms)")
+            self.view_buttons.addButton(button, i)
+            second.addWidget(button)
+        self.view_buttons.idToggled.connect(lambda i, on: on and self.show_view("3d" if i else "2d"))
         second.addWidget(QLabel("Next landmark"))
         second.addWidget(self.mark_choice, 1)
         menu = QMenu(self)
@@ -234,13 +257,19 @@ class ExtractionPanel(QWidget):
         options = face_load_options(ref, Path(path).name)
         strength = float(self.strength.value())
 
+        bare_ok = marks is None and self.kind.currentText() == MESH and options.get("uv") != "own"
+
         def work(say: Say):
             say(0.1, f"loading {Path(path).name}")
+            if bare_ok:  # a mesh without UVs (or to go over the ellipsoid) and no landmarks yet
+                mesh = facemaps.load_mesh(path)
+                if options.get("uv") == "ellipsoid" or facemaps.mesh_uv(mesh) is None:
+                    return facemaps.surface_mesh(mesh)
             if options.get("texture") and facemaps.is_grey_image(options["texture"]):
                 options["displacement"] = strength  # a grey texture is a displacement map
             return facemaps.load_face(path, marks, **options)
 
-        done = self.editor.reparametrized if landmarks else self._loaded
+        done = self.editor.reparametrized if landmarks and self.face is not None else self._loaded
         return self._run(work, done, f"{'re-parametrize' if landmarks else 'load'} {Path(path).name}")
 
     def params(self) -> profiles.ExtractionParams:
@@ -416,7 +445,9 @@ class ExtractionPanel(QWidget):
         return True
 
     def stop(self) -> None:
+        """Cancel and wait for the running job and free the 3D view's GL resources (closing the window)."""
         self.bar.stop()
+        self.view3d.release_gl()
 
     # ---- results -------------------------------------------------------------------
 
@@ -426,14 +457,53 @@ class ExtractionPanel(QWidget):
         return started
 
     def _loaded(self, face) -> None:
+        if isinstance(face, facemaps.MeshData):
+            self._surface_loaded(face)
+            return
         self.view.set_map(face.normals)
         self.view.notice.setText("approximate face (photo)" if face.approximate else "")
+        if face.mesh is not None:
+            self.view3d.set_mesh(face.mesh.vertices, face.mesh.faces, face.mesh.uv, *facemaps.vertex_frames(face))
+            self.view3d.set_maps(face.normals, face.normals)
+            self.view3d.frame_face(*facemaps.face_view(face))
+        self.view_buttons.button(0).setEnabled(True)
+        self.view_buttons.button(1).setEnabled(face.mesh is not None)
+        if face.mesh is None:
+            self.show_view("2d")
         self.editor.set_face(face)
         if not face.landmarks_uv:
             self._say("no landmarks: the template sits in its canonical frame — pick the eight landmarks "
                       "(Pick landmarks) to place it")
 
+    def _surface_loaded(self, mesh) -> None:
+        """A mesh without UVs and landmarks: shown in 3D to pick its landmarks on the surface."""
+        self.view3d.set_mesh(mesh.vertices, mesh.faces, mesh.uv, *facemaps.surface_frames(mesh))
+        self.view3d.set_maps(FLAT_MAP, FLAT_MAP)
+        self.view3d.frame_face(*facemaps.surface_view(mesh))
+        self.view_buttons.button(1).setEnabled(True)
+        self.view_buttons.button(0).setEnabled(False)
+        self.show_view("3d")
+        self.editor.set_surface(mesh)
+        self.set_tool("landmarks")
+        self.info.setText(f"bare mesh · {len(mesh.vertices)} vertices · no UVs or landmarks yet")
+        self._say(f"no UVs or landmarks: click the eight landmarks on the mesh, {tpl.LANDMARK_NAMES[0]} first "
+                  "(right-drag orbits)")
+
+    def show_view(self, which: str) -> None:
+        """The 2D map ("2d") or the mesh in 3D ("3d") below the tools."""
+        index = 1 if which == "3d" else 0
+        self.views.setCurrentIndex(index)
+        button = self.view_buttons.button(index)
+        if not button.isChecked():
+            button.setChecked(True)
+        if index == 1:
+            self.markers.refresh()
+
     def _face_changed(self, face) -> None:
+        if face is None:  # landmarks being picked on a bare mesh
+            self._update_marks()
+            self._enable()
+            return
         placement = face.placement
         how = placement.fit_info.get("method", "")
         self.info.setText(f"{face.size}×{face.size} {getattr(face, 'kind', '')} · template {placement.template.id}"
@@ -446,8 +516,8 @@ class ExtractionPanel(QWidget):
         self.mark_choice.blockSignals(True)
         for row, name in enumerate(tpl.LANDMARK_NAMES):
             point = self.editor.marks.get(name)
-            self.mark_choice.setItemText(row, f"✓ {name}  ({point[0]:.3f}, {point[1]:.3f})" if point is not None
-                                         else f"○ {name}  not set")
+            coords = "" if point is None else ", ".join(f"{x:.3f}" for x in point)
+            self.mark_choice.setItemText(row, f"✓ {name}  ({coords})" if point is not None else f"○ {name}  not set")
         self.mark_choice.setCurrentIndex(tpl.LANDMARK_NAMES.index(self.editor.selected))
         self.mark_choice.blockSignals(False)
 
@@ -490,6 +560,7 @@ class ExtractionPanel(QWidget):
         for action in (self.replace_action, self.clear_action, self.save_marks_action, self.save_placement_action,
                        self.load_placement_action):
             action.setEnabled(idle and loaded)
+        self.clear_action.setEnabled(idle and (loaded or self.editor.surface is not None))
         self.undo_button.setEnabled(idle and self.editor.undo.canUndo())
         self.redo_button.setEnabled(idle and self.editor.undo.canRedo())
 

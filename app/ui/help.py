@@ -35,7 +35,8 @@ HELP_HTML = """
 Mix tab, <i>Pick regions on face</i> gives the region under a click (3D view or 2D map) to the
 <i>Assign</i> entry; the face is tinted by entry; Esc stops picking.</li>
 <li>Extraction dock: load an example face (with a landmarks file or without), <i>Pick landmarks</i>
-(click the eight points; drag one to move it), <i>Drag vertices</i> of the template (folded cells
+(click the eight points on the 2D map or, with <i>3D</i>, on the mesh — a scan without UVs starts
+there; drag one on the map to move it), <i>Drag vertices</i> of the template (folded cells
 turn red), Undo/Redo in the dock; inspect a scale (Θ, center-lines red, boundaries blue), extract
 into STORE#NAME; <i>Draw on this face</i> opens it for drawing as placed. With focus in the dock,
 Ctrl+Z undoes placement edits (elsewhere it undoes the drawing). Faces from photos are approximate.</li>

@@ -9,6 +9,10 @@ mouse events). Every
 edit is one step on its own `QUndoStack`; the state is `(face maps, landmarks)` and the maths
 (placement, surface points) is the engine's. Maps over the fitted ellipsoid depend on the
 landmarks: there a landmark edit asks for a re-load (`reparametrize`) instead.
+
+In the 3D view (`SurfacePicker`, markers by `SurfaceMarkers`) a click sets the selected landmark
+on the surface: through the maps' UV when the face has maps, as a 3D point on a bare mesh — a
+scan without UVs gets its eight landmarks this way before it can be parametrized.
 """
 
 from __future__ import annotations
@@ -17,14 +21,16 @@ import dataclasses
 from typing import Any
 
 import numpy as np
-from PySide6.QtCore import QEvent, QObject, Qt, Signal
-from PySide6.QtGui import QUndoCommand, QUndoStack
+from PySide6.QtCore import QEvent, QObject, QPointF, Qt, Signal
+from PySide6.QtGui import QColor, QPainter, QPen, QUndoCommand, QUndoStack
+from PySide6.QtWidgets import QWidget
 
 from app.engine import facemaps
 from app.engine import template as tpl
 
 TOOLS = ("navigate", "landmarks", "vertices")
 GRAB_PX = 10.0  # a press this close (canvas pixels) to a landmark or vertex grabs it
+CLICK_SLOP_PX = 4.0  # a 3D-view press and release this close together is a click, not a camera drag
 MOUSE_EVENTS = {QEvent.Type.MouseButtonPress, QEvent.Type.MouseMove, QEvent.Type.MouseButtonRelease}
 TABLET_AS_MOUSE = {QEvent.Type.TabletPress: QEvent.Type.MouseButtonPress, QEvent.Type.TabletMove: QEvent.Type.MouseMove,
                    QEvent.Type.TabletRelease: QEvent.Type.MouseButtonRelease}
@@ -58,6 +64,7 @@ class PlacementEditor(QObject):
         self.view = view
         self.undo = QUndoStack(self)
         self.face: Any = None
+        self.surface: facemaps.MeshData | None = None  # a bare mesh: landmarks are [x, y, z] picked in 3D
         self.marks: dict[str, np.ndarray] = {}
         self.tool = TOOLS[0]
         self.selected = tpl.LANDMARK_NAMES[0]
@@ -70,12 +77,30 @@ class PlacementEditor(QObject):
     def set_face(self, face) -> None:
         """Edit a newly loaded face (the history starts afresh)."""
         self.undo.clear()
+        self.surface = None
         self._show((face, dict(face.landmarks_uv or {})))
+
+    def set_surface(self, mesh: facemaps.MeshData) -> None:
+        """Pick the landmarks of a bare mesh (no maps yet) on its surface, in 3D."""
+        self.undo.clear()
+        self.surface = mesh
+        self._show((None, {}))
+        self.select(tpl.LANDMARK_NAMES[0])
+
+    def points(self) -> dict[str, np.ndarray]:
+        """The landmarks set so far as points on the mesh (its own frame), for the 3D view."""
+        if self.surface is not None:
+            return dict(self.marks)
+        if self.face is None or self.face.mesh is None or not self.marks:
+            return {}
+        names = list(self.marks)
+        points = facemaps.surface_points(self.face, np.stack([self.marks[n] for n in names]))
+        return {n: p for n, p in zip(names, points) if not np.isnan(p).any()}
 
     def _show(self, state: State) -> None:
         self.face, self.marks = state[0], dict(state[1])
         self.redraw()
-        self.changed.emit(self.face)
+        self.changed.emit(self.face)  # None while landmarks are picked on a bare mesh
 
     def _push(self, new: State, label: str) -> None:
         self.undo.push(_Edit(self, (self.face, dict(self.marks)), new, label))
@@ -136,6 +161,19 @@ class PlacementEditor(QObject):
             return
         self._push((face, marks), f"Move landmark {name}" if moved else "Place template on landmarks")
         self.message.emit(f"template placed ({face.placement.fit_info.get('method', 'tps')})")
+
+    def set_surface_landmark(self, name: str, point: np.ndarray) -> None:
+        """Put landmark `name` at a point on the bare mesh; with all eight set, ask for the maps
+        over the ellipsoid fitted to them (`reparametrize`)."""
+        marks = {**self.marks, name: np.asarray(point, dtype=np.float64)}
+        self._push((None, marks), f"Pick landmark {name}")
+        missing = self.missing
+        if missing:
+            self.select(missing[0])
+            self.message.emit(f"{name} set; next: {missing[0]} ({len(missing)} to go)")
+            return
+        self.message.emit("all eight landmarks set: parametrizing the mesh over the fitted ellipsoid")
+        self.reparametrize.emit(dict(self.marks))
 
     def reparametrized(self, face) -> None:
         """The mesh re-loaded over the ellipsoid fitted to edited landmarks (one undo step)."""
@@ -237,3 +275,103 @@ class PlacementEditor(QObject):
             self.set_landmark(key, uv)
         else:
             self.move_vertex(key[0], key[1], uv)
+
+
+class SurfacePicker(QObject):
+    """Landmark picking in the 3D view: with the *landmarks* tool a left click (or a pen tap)
+    sets the selected landmark where the ray meets the mesh — through the face maps' UV when
+    there are maps, as a surface point on a bare mesh. Other buttons and drags stay the camera's."""
+
+    def __init__(self, viewport, editor: PlacementEditor, parent: QObject | None = None) -> None:
+        super().__init__(parent)
+        self.viewport, self.editor = viewport, editor
+        self._press: tuple[float, float] | None = None
+        viewport.installEventFilter(self)
+
+    def eventFilter(self, watched: QObject, event: QEvent) -> bool:
+        kind = event.type()
+        if self.editor.tool != "landmarks" or (kind not in MOUSE_EVENTS and kind not in TABLET_EVENTS):
+            return False
+        tablet = kind in TABLET_EVENTS
+        if tablet:
+            event.accept()
+            kind, left = TABLET_AS_MOUSE[kind], True
+        else:
+            left = event.button() == Qt.MouseButton.LeftButton or bool(event.buttons() & Qt.MouseButton.LeftButton)
+            if event.modifiers() != Qt.KeyboardModifier.NoModifier:
+                return False  # Shift/Alt-drag moves the light
+        pos = event.position()
+        if kind == QEvent.Type.MouseButtonPress and left:
+            self._press = (pos.x(), pos.y())
+            return True
+        if kind == QEvent.Type.MouseButtonRelease and self._press is not None and left:
+            start, self._press = self._press, None
+            if abs(pos.x() - start[0]) + abs(pos.y() - start[1]) <= CLICK_SLOP_PX:
+                self.click(pos.x(), pos.y())
+            return True
+        return self._press is not None or tablet
+
+    def click(self, x: float, y: float) -> bool:
+        """Set the selected landmark under widget point (x, y); False (with a message) off the mesh."""
+        editor = self.editor
+        if editor.surface is not None:
+            point = self.viewport.pick_point(x, y)
+            if point is None:
+                editor.message.emit("not on the mesh: click on the face")
+                return False
+            editor.set_surface_landmark(editor.selected, point)
+            return True
+        if editor.face is None or editor.face.mesh is None:
+            return False
+        uv = self.viewport.pick(x, y)
+        if uv is None:
+            editor.message.emit("not on the face maps: click on the face")
+            return False
+        editor.set_landmark(editor.selected, uv)
+        return True
+
+
+class SurfaceMarkers(QWidget):
+    """The landmarks drawn over the 3D view (projected through its camera), the selected one red."""
+
+    def __init__(self, viewport, editor: PlacementEditor) -> None:
+        super().__init__(viewport)
+        self.viewport, self.editor = viewport, editor
+        self.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents, True)
+        self.setAttribute(Qt.WidgetAttribute.WA_NoSystemBackground, True)
+        self.spots: dict[str, tuple[float, float]] = {}
+        viewport.installEventFilter(self)
+        viewport.camera_changed.connect(self.refresh)
+        editor.changed.connect(lambda _face: self.refresh())
+        editor.selected_changed.connect(lambda _name: self.refresh())
+
+    def eventFilter(self, watched: QObject, event: QEvent) -> bool:
+        if event.type() == QEvent.Type.Resize:
+            self.setGeometry(self.viewport.rect())
+            self.refresh()
+        return False
+
+    def refresh(self) -> None:
+        points = self.editor.points()
+        names = list(points)
+        xy = self.viewport.project(np.stack([points[n] for n in names])) if names else np.zeros((0, 2))
+        self.spots = {n: (float(p[0]), float(p[1])) for n, p in zip(names, xy) if np.isfinite(p).all()}
+        self.update()
+
+    def paintEvent(self, event) -> None:
+        painter = QPainter(self)
+        painter.setRenderHint(QPainter.RenderHint.Antialiasing)
+        for name, (x, y) in self.spots.items():
+            chosen = name == self.editor.selected
+            painter.setPen(QPen(QColor(0, 0, 0), 1.5))
+            painter.setBrush(QColor(255, 80, 60) if chosen else QColor(255, 210, 60))
+            radius = 7.0 if chosen else 5.5
+            painter.drawEllipse(QPointF(x, y), radius, radius)
+            painter.setPen(QColor(255, 230, 150))
+            width = painter.fontMetrics().horizontalAdvance(name)
+            if "inner" in name:  # the inner eye corners are close together: their names go below, apart
+                at = QPointF(x - width - 2.0, y + 18.0) if name.endswith("_R") else QPointF(x + 2.0, y + 18.0)
+            else:
+                at = QPointF(x - width - 8.0, y - 6.0) if name.endswith("_R") else QPointF(x + 8.0, y - 6.0)
+            painter.drawText(at, name)
+        painter.end()

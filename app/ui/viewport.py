@@ -23,6 +23,7 @@ from PySide6.QtGui import (
     QMouseEvent,
     QSurfaceFormat,
     QVector3D,
+    QVector4D,
     QWheelEvent,
 )
 from PySide6.QtOpenGL import (
@@ -100,7 +101,7 @@ class Camera:
 
     def projection(self, aspect: float) -> QMatrix4x4:
         m = QMatrix4x4()
-        m.perspective(self.fov, aspect, 0.05, 50.0)
+        m.perspective(self.fov, aspect, 0.01 * self.distance, 20.0 * self.distance)
         return m
 
 
@@ -131,6 +132,9 @@ class Viewport(QOpenGLWidget):
         self._vertex_count = 0
         self._mesh_uploaded = False
         self._pending_maps: dict[str, np.ndarray] = {}
+        self._maps: dict[str, np.ndarray] = {}
+        self._overlay_image: QImage | None = None
+        self._strokes_image: np.ndarray | None = None
         self._pending_overlay: QImage | None = None
         self._pending_strokes: np.ndarray | None = None
         self._textures: dict[str, QOpenGLTexture] = {}
@@ -161,8 +165,10 @@ class Viewport(QOpenGLWidget):
         self.update()
 
     def set_maps(self, original: np.ndarray, result: np.ndarray) -> None:
-        """Full normal maps `(N, N, 3)`: the face as loaded and the current result."""
-        self._pending_maps = {"original": original, "result": result}
+        """Full normal maps `(N, N, 3)`: the face as loaded and the current result (kept by
+        reference, to upload again into a new GL context)."""
+        self._maps = {"original": original, "result": result}
+        self._pending_maps = dict(self._maps)
         self.update()
 
     def update_result(self, output: np.ndarray, box: tuple[int, int, int, int] | None) -> None:
@@ -170,6 +176,7 @@ class Viewport(QOpenGLWidget):
         if box is None:
             return
         tex = self._textures.get("result")
+        self._maps["result"] = output
         if tex is None or "result" in self._pending_maps:
             self._pending_maps["result"] = output
         else:
@@ -183,12 +190,12 @@ class Viewport(QOpenGLWidget):
         """An RGBA image in map layout (row 0 = v 1) blended over the face; None hides it."""
         self.show_overlay = image is not None
         if image is not None:
-            self._pending_overlay = image.convertToFormat(QImage.Format.Format_RGBA8888)
+            self._pending_overlay = self._overlay_image = image.convertToFormat(QImage.Format.Format_RGBA8888)
         self.update()
 
     def set_stroke_overlay(self, image: np.ndarray) -> None:
-        """The whole stroke overlay, RGBA uint8 `(N, N, 4)` in map layout."""
-        self._pending_strokes = image
+        """The whole stroke overlay, RGBA uint8 `(N, N, 4)` in map layout (kept by reference)."""
+        self._pending_strokes = self._strokes_image = image
         self.update()
 
     def update_stroke_overlay(self, image: np.ndarray, box: tuple[int, int, int, int] | None) -> None:
@@ -196,6 +203,7 @@ class Viewport(QOpenGLWidget):
         if box is None:
             return
         tex = self._textures.get("strokes")
+        self._strokes_image = image
         if tex is None or self._pending_strokes is not None or tex.width() != image.shape[1]:
             self._pending_strokes = image
         else:
@@ -240,7 +248,9 @@ class Viewport(QOpenGLWidget):
         self._camera_moved()
 
     def release_gl(self) -> None:
-        """Free the GL resources while the context still exists (before the window closes)."""
+        """Free the GL resources while the context still exists: before the window closes, and when
+        Qt replaces the context (the widget moved to another window: a dock floated or docked).
+        The mesh, maps and overlays are kept and uploaded again into the next context."""
         if self._gl is None:
             return
         self.makeCurrent()
@@ -248,20 +258,59 @@ class Viewport(QOpenGLWidget):
             tex.destroy()
         self._textures = {}
         self._pick_fbo = None
+        self._pick_image = None
         self._vbo.destroy()
         self._vao.destroy()
         self._empty_vao.destroy()
+        for program in (self._face, self._picker, self._background):
+            program.deleteLater()
         self.doneCurrent()
         self._gl = None
+        self.ready = False
         self._mesh_uploaded = False
+        self._pick_dirty = True
+        self._pending_maps = dict(self._maps)
+        self._pending_overlay = self._overlay_image
+        self._pending_strokes = self._strokes_image
 
     # ---- picking -------------------------------------------------------------------
 
     def pick(self, x: float, y: float) -> tuple[float, float] | None:
         """UV of the mesh under widget point (x, y) in logical pixels, or None off the mesh.
 
-        The UV pass is rendered and read back whole when the camera or size changed, so picks
+        The picking pass is rendered and read back whole when the camera or size changed, so picks
         while drawing are lookups that never stall the GL pipeline."""
+        texel = self._pick_texel(x, y)
+        if texel is None or not (0.0 <= texel[0] <= 1.0 and 0.0 <= texel[1] <= 1.0):
+            return None
+        return float(texel[0]), float(texel[1])
+
+    def pick_point(self, x: float, y: float) -> np.ndarray | None:
+        """The mesh's surface point (its own frame) under widget point (x, y), or None off the mesh:
+        the picking pass's depth un-projected through the camera."""
+        texel = self._pick_texel(x, y)
+        if texel is None:
+            return None
+        ratio = self.devicePixelRatioF()
+        w, h = int(self.width() * ratio), int(self.height() * ratio)
+        px, py = int(x * ratio) + 0.5, h - int(y * ratio) - 0.5
+        ndc = QVector4D(2.0 * px / w - 1.0, 2.0 * py / h - 1.0, 2.0 * float(texel[2]) - 1.0, 1.0)
+        point = self._matrices(w, h)[0].inverted()[0].map(ndc)
+        return np.array([point.x(), point.y(), point.z()]) / point.w()
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Widget points (logical pixels) of mesh-frame points `(K, 3)`, `(K, 2)`; NaN behind the camera."""
+        w, h = max(self.width(), 1), max(self.height(), 1)
+        mvp = self._matrices(w, h)[0]
+        out = np.full((len(points), 2), np.nan)
+        for k, p in enumerate(np.asarray(points, dtype=np.float64)):
+            clip = mvp.map(QVector4D(float(p[0]), float(p[1]), float(p[2]), 1.0))
+            if clip.w() > 1e-9:
+                out[k] = ((clip.x() / clip.w() + 1.0) * 0.5 * w, (1.0 - clip.y() / clip.w()) * 0.5 * h)
+        return out
+
+    def _pick_texel(self, x: float, y: float) -> np.ndarray | None:
+        """(u, v, depth, 1) of the picking pass under widget point (x, y), or None off the mesh."""
         if self._gl is None or not self._mesh_uploaded:
             return None
         ratio = self.devicePixelRatioF()
@@ -287,9 +336,7 @@ class Viewport(QOpenGLWidget):
         finally:
             self.doneCurrent()
         out = self._pick_image[py, px]
-        if out[3] < 0.5 or not (0.0 <= out[0] <= 1.0 and 0.0 <= out[1] <= 1.0):
-            return None
-        return float(out[0]), float(out[1])
+        return None if out[3] < 0.5 else out
 
     # ---- GL ------------------------------------------------------------------------
 
@@ -302,6 +349,7 @@ class Viewport(QOpenGLWidget):
             self.gl_failed.emit("OpenGL 3.3 core is not available on this display")
             return
         self._gl = gl
+        self.context().aboutToBeDestroyed.connect(self.release_gl)
         self._face = self._program("face")
         self._picker = self._program("pick")
         self._background = self._program("background")
@@ -489,7 +537,8 @@ class Viewport(QOpenGLWidget):
 
     def wheelEvent(self, event: QWheelEvent) -> None:
         steps = event.angleDelta().y() / 120.0
-        self.camera.distance = min(max(self.camera.distance * 0.9 ** steps, 1.2), 20.0)
+        home = self.camera.home[2]
+        self.camera.distance = min(max(self.camera.distance * 0.9 ** steps, 0.25 * home), 4.0 * home)
         self._camera_moved()
         event.accept()
 
