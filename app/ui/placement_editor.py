@@ -5,8 +5,8 @@ SPEC §3): the tools that place the face template on an example face by hand.
 click sets the selected landmark (then the next unset one is selected) and a drag moves the
 landmark under the pointer; with the *vertices* tool a drag moves the template vertex under the
 pointer. The pen tip acts as the left button (tablet events are taken, not left to become
-mouse events). Every
-edit is one step on its own `QUndoStack`; the state is `(face maps, landmarks)` and the maths
+mouse events). Every edit is one step on its own `QUndoStack`; the state is `(face maps,
+landmarks)` and the maths
 (placement, surface points) is the engine's. Maps over the fitted ellipsoid depend on the
 landmarks: there a landmark edit asks for a re-load (`reparametrize`) instead.
 
