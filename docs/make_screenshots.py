@@ -45,14 +45,19 @@ LANDMARKS = DOCS.parent / "tests" / "data" / "leeperrysmith_uv_landmarks.json"
 SMALL_BYTES = 300_000
 
 
+def _grazing_view(window, distance: float, target_y: float) -> None:
+    """No stroke overlay, grazing light, the camera at `distance` looking at height `target_y`."""
+    window.strokes_action.setChecked(False)
+    window.viewport.set_light(100.0, 68.0)
+    window.viewport.camera.distance = distance
+    window.viewport.camera.target.setY(target_y)
+    window.viewport.update()
+
+
 def main_window_shot(window) -> None:
     from app.ui.selftest import settle
 
-    window.strokes_action.setChecked(False)
-    window.viewport.set_light(100.0, 68.0)
-    window.viewport.camera.distance = 3.8
-    window.viewport.camera.target.setY(0.12)
-    window.viewport.update()
+    _grazing_view(window, 3.8, 0.12)
     settle(500)
     save_small(window.grab(), DOCS / "screenshot_main_window.png")
 
@@ -88,11 +93,7 @@ def mixing_shot(window, folder: Path) -> None:
     window.mixing.set_blend([(f"{store}#demo_A", 0.35), (f"{store}#fine_B", 0.65)])
     window.mixing.target.setText(f"{store}#blend_35_65")
     window.mixing.preview_button.click()
-    window.strokes_action.setChecked(False)
-    window.viewport.set_light(100.0, 68.0)
-    window.viewport.camera.distance = 3.6
-    window.viewport.camera.target.setY(0.12)
-    window.viewport.update()
+    _grazing_view(window, 3.6, 0.12)
     settle(800)
     save_small(window.grab(), DOCS / "screenshot_mixing.png", SMALL_BYTES)
 
@@ -162,11 +163,7 @@ def mix_picking_shot(window, folder: Path) -> None:
     mixing.mix_table.selectRow([mixing.mix_table.item(r, 0).text()
                                 for r in range(mixing.mix_table.rowCount())].index("chin"))
     window.statusBar().showMessage("chin takes deep_C")
-    window.strokes_action.setChecked(False)
-    window.viewport.set_light(100.0, 68.0)
-    window.viewport.camera.distance = 3.6
-    window.viewport.camera.target.setY(0.05)
-    window.viewport.update()
+    _grazing_view(window, 3.6, 0.05)
     settle(800)
     save_small(window.grab(), DOCS / "screenshot_mix_picking.png", SMALL_BYTES)
     mixing.pick_button.setChecked(False)
