@@ -592,8 +592,37 @@ def vertex_tangents(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> 
     return tu, tv
 
 
+COVERAGE_TEXELS = 4.0
+"""How far (in texels) a vertex may lie from its texel's surface position and still be covered."""
+
+
+def vertex_coverage(maps: FaceMaps) -> np.ndarray:
+    """Per vertex, 1 where the face maps hold the surface at that vertex, else 0 `(V,)` float32.
+
+    A vertex is covered when its UV falls on a masked texel whose position lies within a few
+    texels of the vertex. Where the parametrization folds (over the ellipsoid the shoulders and
+    the neck share UVs) the maps hold only one layer; the others must not be shaded, drawn on or
+    picked through maps that describe another part of the surface."""
+    mesh = maps.mesh
+    size = maps.size
+    row, col = conventions.uv_to_pixel(mesh.uv[:, 0], mesh.uv[:, 1], size)
+    covered = np.zeros(len(mesh.vertices), dtype=bool)
+    for r, c in ((np.floor(row), np.floor(col)), (np.floor(row), np.ceil(col)),
+                 (np.ceil(row), np.floor(col)), (np.ceil(row), np.ceil(col))):  # the 2 × 2 texels around
+        r, c = r.astype(np.int64), c.astype(np.int64)
+        on_map = (r >= 0) & (r < size) & (c >= 0) & (c < size)
+        rc, cc = np.clip(r, 0, size - 1), np.clip(c, 0, size - 1)
+        near = on_map & maps.mask[rc, cc]
+        if maps.positions is not None:
+            gap = np.linalg.norm(maps.positions[rc, cc].astype(np.float64) - mesh.vertices, axis=1)
+            near &= gap <= COVERAGE_TEXELS * np.maximum(maps.texel_size[rc, cc].astype(np.float64), 1e-12)
+        covered |= near
+    return covered.astype(np.float32)
+
+
 def vertex_frames(maps: FaceMaps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-vertex (N̂b, T̂, B̂) of the smooth base frame, for rendering the tangent-space maps.
+    """Per-vertex (N̂b, T̂, B̂) of the smooth base frame, for rendering the tangent-space maps
+    (vertices the maps do not cover, `vertex_coverage`, keep the mesh's own frame).
 
     The maps' normals are relative to the smooth base frame (SPEC §2.6), not to the mesh's own
     shading frame: rendering them on the mesh's vertex normals would apply the nose, eyes and
@@ -613,6 +642,7 @@ def vertex_frames(maps: FaceMaps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     frame = ((f[r0, c0] * (1 - fc) + f[r0, c0 + 1] * fc) * (1 - fr)
              + (f[r0 + 1, c0] * (1 - fc) + f[r0 + 1, c0 + 1] * fc) * fr)
     inside = maps.mask[r0, c0] & maps.mask[r0, c0 + 1] & maps.mask[r0 + 1, c0] & maps.mask[r0 + 1, c0 + 1]
+    inside &= vertex_coverage(maps) > 0.5
     tu = np.where(inside[:, None], frame[:, 0], tu)
     tv = np.where(inside[:, None], frame[:, 1], tv)
     normal = np.where(inside[:, None], _unit(frame[:, 2]), normal)
@@ -652,10 +682,18 @@ def surface_frames(mesh: MeshData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def surface_view(mesh: MeshData) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """`face_view` of a bare mesh: its bounding box's centre, +z as the front, its size."""
-    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
-    centre = 0.5 * (lo + hi)
-    return centre, np.array([0.0, 0.0, 1.0]), float(max(hi[0] - lo[0], hi[1] - lo[1], 1e-6)), float(hi[2] - centre[2])
+    """`face_view` of a bare mesh, which faces +z (glTF's front) by assumption: centred on its
+    most forward point (a nose, on a frontal scan), as tall as 1.6 × the mesh's width at that
+    height (a head's width; a bust's shoulders lie lower), the centre half a face behind."""
+    vertices = mesh.vertices
+    lo, hi = vertices.min(0), vertices.max(0)
+    tip = vertices[int(np.argmax(vertices[:, 2]))]
+    band = np.abs(vertices[:, 1] - tip[1]) <= 0.05 * (hi[1] - lo[1])
+    width = float(np.ptp(vertices[band, 0])) if band.sum() >= 2 else float(hi[0] - lo[0])
+    size = max(1.6 * width, 1e-6)
+    centre = np.array([0.5 * (vertices[band, 0].min() + vertices[band, 0].max()) if band.sum() >= 2 else tip[0],
+                       tip[1], tip[2] - 0.5 * size])
+    return centre, np.array([0.0, 0.0, 1.0]), size, 0.5 * size
 
 
 @dataclasses.dataclass(eq=False)
@@ -689,22 +727,39 @@ class FaceMaps:
 
 
 def face_view(maps: FaceMaps) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """Where a camera should look at the face of mesh face maps: the centre of the face region
-    (mesh vertices whose UV lies in the template's bounding box; depth at the mesh's middle),
-    its mean outward normal (area-weighted vertex normals), its size (largest extent) and how far
-    its front lies before the centre."""
+    """Where a camera should look at the face of mesh face maps: a centre, the face's outward
+    normal, its size (largest extent) and how far its front lies before the centre.
+
+    With landmarks the face is measured on them: centred between the eyes, as tall as twice the
+    eyes-to-chin distance, facing along (chin − eyes) × (left − right eye corner), the centre half
+    a face behind the nose tip. Otherwise: the mesh vertices whose UV lies in the template's
+    bounding box, with their mean normal."""
     if maps.mesh is None:
         raise FaceMapsError("these face maps have no mesh to look at")
+    if maps.landmarks_uv is not None and maps.positions is not None:
+        points = surface_points(maps, np.stack([maps.landmarks_uv[n] for n in tpl.LANDMARK_NAMES]))
+        if not np.isnan(points).any():
+            p = dict(zip(tpl.LANDMARK_NAMES, points))
+            eyes = 0.25 * (p["eye_outer_L"] + p["eye_inner_L"] + p["eye_inner_R"] + p["eye_outer_R"])
+            down, right = p["chin"] - eyes, p["eye_outer_L"] - p["eye_outer_R"]
+            normal = np.cross(down, right)
+            length = float(np.linalg.norm(normal))
+            height = 2.0 * float(np.linalg.norm(down))
+            if length > 1e-12 and height > 1e-12:
+                normal /= length
+                centre = eyes - 0.5 * height * normal
+                depth = float(np.dot(p["nose_tip"] - centre, normal))
+                return centre, normal, height, max(depth, 0.0)
     vertices, uv = maps.mesh.vertices, maps.mesh.uv
     corners = maps.placement.vertices.reshape(-1, 2)
     inside = np.all((uv >= corners.min(0)) & (uv <= corners.max(0)), axis=1)
-    face = vertices[inside] if inside.sum() >= 3 else vertices
+    if inside.sum() < 3:
+        inside = np.ones(len(vertices), dtype=bool)
+    face = vertices[inside]
     lo, hi = face.min(0), face.max(0)
     centre = 0.5 * (lo + hi)
     centre[2] = 0.5 * (vertices[:, 2].min() + vertices[:, 2].max())
-    normals = maps.mesh.vertex_normals[inside] if inside.sum() >= 3 else maps.mesh.vertex_normals
-    weights = vertex_areas(vertices, maps.mesh.faces)[inside] if inside.sum() >= 3 else None
-    normal = np.average(normals, axis=0, weights=weights)
+    normal = np.average(maps.mesh.vertex_normals[inside], axis=0, weights=vertex_areas(vertices, maps.mesh.faces)[inside])
     length = float(np.linalg.norm(normal))
     normal = normal / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])
     return centre, normal, float(max(hi[0] - lo[0], hi[1] - lo[1], 1e-6)), float(hi[2] - centre[2])
@@ -750,8 +805,14 @@ def surface_points(maps: FaceMaps, uv: np.ndarray) -> np.ndarray:
 
 def source_landmarks(maps: FaceMaps, landmarks_uv: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """Map-UV landmarks in the coordinates the face's source file takes (`load_face`): the
-    photo's own [u, v] for photos, 3D surface points for meshes over the ellipsoid, else UV."""
+    photo's own [u, v] for photos, 3D surface points for meshes over the ellipsoid (the very
+    points the maps were made from while the landmarks are unchanged), else UV."""
     if maps.kind == "mesh-ellipsoid":
+        loaded = maps.params.get("landmarks_xyz")
+        same = maps.landmarks_uv is not None and all(
+            np.array_equal(np.asarray(landmarks_uv[n]), maps.landmarks_uv[n]) for n in tpl.LANDMARK_NAMES)
+        if loaded is not None and same:  # unchanged: the points the maps were made from, exactly
+            return {n: np.asarray(p, dtype=np.float64) for n, p in zip(tpl.LANDMARK_NAMES, loaded)}
         return surface_landmarks(maps, landmarks_uv)
     marks = tpl.validate_landmarks(landmarks_uv, dim=2)
     if maps.kind == "photo":
@@ -1044,7 +1105,8 @@ def mesh_maps(mesh, landmarks: Mapping[str, Any] | None, size: int, uv_mode: str
         ml, mp, _ = ellipsoid_coordinates(sim(marks_xyz), centre, axes)
         marks_uv = ellipsoid_uv(ml, mp, lambda_max, phi_max)
         params.update(lambda_max=lambda_max, phi_max=phi_max, ellipsoid_centre=centre.tolist(),
-                      ellipsoid_axes=axes.tolist(), alignment_scale=sim.scale)
+                      ellipsoid_axes=axes.tolist(), alignment_scale=sim.scale,
+                      landmarks_xyz=np.asarray(marks_xyz, dtype=np.float64).tolist())
     attrs = [vertices, normals]
     if texture is not None and mode == "ellipsoid":
         tu, tv = vertex_tangents(vertices, faces, own_uv)

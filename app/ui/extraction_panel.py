@@ -64,12 +64,12 @@ class ExtractionPanel(QWidget):
     Inspect share one `JobBar`; placement edits are undone on the panel's own stack."""
 
     extracted = Signal(object, str)  # the stored statistics and its URI
-    draw_requested = Signal(object)  # a project face reference: draw on this face as placed here
     error = Signal(str, str)
 
     def __init__(self, library, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.library = library
+        self.open_face: Callable[[dict], bool] | None = None  # the window's: draw on a face reference
         self.face_form = FaceSourceForm(size=512)
         f = self.face_form
         self.source, self.kind, self.strength, self.size = f.source, f.kind, f.strength, f.size
@@ -131,6 +131,7 @@ class ExtractionPanel(QWidget):
         layout.addLayout(self._placement_tools())
         layout.addWidget(self.views, 1)
         self.editor.undo.indexChanged.connect(self._history_changed)
+        self._shown: Any = None  # the face whose maps the views show
         self._enable()
 
     @property
@@ -269,7 +270,8 @@ class ExtractionPanel(QWidget):
                 options["displacement"] = strength  # a grey texture is a displacement map
             return facemaps.load_face(path, marks, **options)
 
-        done = self.editor.reparametrized if landmarks and self.face is not None else self._loaded
+        editing = self.face is not None or self.editor.surface is not None
+        done = self.editor.reparametrized if landmarks and editing else self._loaded
         return self._run(work, done, f"{'re-parametrize' if landmarks else 'load'} {Path(path).name}")
 
     def params(self) -> profiles.ExtractionParams:
@@ -435,14 +437,14 @@ class ExtractionPanel(QWidget):
         return ref
 
     def draw_here(self) -> bool:
-        """Ask the window to open the loaded face for drawing (`draw_requested`)."""
+        """Open the loaded face for drawing through the window's `open_face` (False if it did not:
+        no face, or the user kept the current drawing)."""
         try:
             ref = self.face_ref()
         except (ValueError, OSError) as exc:
             self.error.emit("Draw on this face", str(exc))
             return False
-        self.draw_requested.emit(ref)
-        return True
+        return self.open_face is not None and self.open_face(ref)
 
     def stop(self) -> None:
         """Cancel and wait for the running job and free the 3D view's GL resources (closing the window)."""
@@ -460,14 +462,7 @@ class ExtractionPanel(QWidget):
         if isinstance(face, facemaps.MeshData):
             self._surface_loaded(face)
             return
-        self.view.set_map(face.normals)
-        self.view.notice.setText("approximate face (photo)" if face.approximate else "")
-        if face.mesh is not None:
-            self.view3d.set_mesh(face.mesh.vertices, face.mesh.faces, face.mesh.uv, *facemaps.vertex_frames(face))
-            self.view3d.set_maps(face.normals, face.normals)
-            self.view3d.frame_face(*facemaps.face_view(face))
-        self.view_buttons.button(0).setEnabled(True)
-        self.view_buttons.button(1).setEnabled(face.mesh is not None)
+        self._show_maps(face, frame=True)
         if face.mesh is None:
             self.show_view("2d")
         self.editor.set_face(face)
@@ -475,15 +470,36 @@ class ExtractionPanel(QWidget):
             self._say("no landmarks: the template sits in its canonical frame — pick the eight landmarks "
                       "(Pick landmarks) to place it")
 
+    def _show_maps(self, face, frame: bool = False) -> None:
+        """Show `face`'s maps in the 2D view and its mesh in 3D (None: the bare mesh being picked on);
+        `frame` points the 3D camera at the face (a new source, not an edit)."""
+        self._shown = face
+        if face is None:
+            mesh = self.editor.surface
+            self.view3d.set_mesh(mesh.vertices, mesh.faces, mesh.uv, *facemaps.surface_frames(mesh),
+                                 coverage=np.zeros(len(mesh.vertices)))  # no maps yet: points, not UVs
+            self.view3d.set_maps(FLAT_MAP, FLAT_MAP)
+            if frame:
+                self.view3d.frame_face(*facemaps.surface_view(mesh))
+            self.view_buttons.button(1).setEnabled(True)
+            self.view_buttons.button(0).setEnabled(False)
+            self.show_view("3d")
+            return
+        self.view.set_map(face.normals)
+        self.view.notice.setText("approximate face (photo)" if face.approximate else "")
+        if face.mesh is not None:
+            self.view3d.set_mesh(face.mesh.vertices, face.mesh.faces, face.mesh.uv, *facemaps.vertex_frames(face),
+                                 coverage=facemaps.vertex_coverage(face))
+            self.view3d.set_maps(face.normals, face.normals)
+            if frame:
+                self.view3d.frame_face(*facemaps.face_view(face))
+        self.view_buttons.button(0).setEnabled(True)
+        self.view_buttons.button(1).setEnabled(face.mesh is not None)
+
     def _surface_loaded(self, mesh) -> None:
         """A mesh without UVs and landmarks: shown in 3D to pick its landmarks on the surface."""
-        self.view3d.set_mesh(mesh.vertices, mesh.faces, mesh.uv, *facemaps.surface_frames(mesh))
-        self.view3d.set_maps(FLAT_MAP, FLAT_MAP)
-        self.view3d.frame_face(*facemaps.surface_view(mesh))
-        self.view_buttons.button(1).setEnabled(True)
-        self.view_buttons.button(0).setEnabled(False)
-        self.show_view("3d")
         self.editor.set_surface(mesh)
+        self._show_maps(None, frame=True)
         self.set_tool("landmarks")
         self.info.setText(f"bare mesh · {len(mesh.vertices)} vertices · no UVs or landmarks yet")
         self._say(f"no UVs or landmarks: click the eight landmarks on the mesh, {tpl.LANDMARK_NAMES[0]} first "
@@ -498,12 +514,18 @@ class ExtractionPanel(QWidget):
             button.setChecked(True)
         if index == 1:
             self.markers.refresh()
+        else:
+            self.view.refresh()
 
     def _face_changed(self, face) -> None:
+        shown = self._shown
+        if face is not shown and (face is None or shown is None or face.normals is not shown.normals):
+            self._show_maps(face)  # other maps: a re-parametrization, or undoing one
         if face is None:  # landmarks being picked on a bare mesh
             self._update_marks()
             self._enable()
             return
+        self._shown = face
         placement = face.placement
         how = placement.fit_info.get("method", "")
         self.info.setText(f"{face.size}×{face.size} {getattr(face, 'kind', '')} · template {placement.template.id}"

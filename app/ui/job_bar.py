@@ -33,6 +33,7 @@ class JobBar(QWidget):
         self.updates = 0
         self.progress = QProgressBar()
         self.progress.setRange(0, 100)
+        self.progress.setTextVisible(False)  # no "0%" while idle
         self.cancel_button = QPushButton("Cancel")
         self.cancel_button.setEnabled(False)
         self.cancel_button.clicked.connect(self.cancel)
@@ -58,6 +59,7 @@ class JobBar(QWidget):
             return False
         self.updates = 0
         self.progress.setValue(0)
+        self.progress.setTextVisible(True)
         self.message.setText(what)
         self.cancel_button.setEnabled(True)
         job = self.job = Job(work, self)
@@ -94,6 +96,7 @@ class JobBar(QWidget):
             job.deleteLater()
         self.cancel_button.setEnabled(False)
         self.progress.setValue(0)  # idle: an empty bar; the message says how the job ended
+        self.progress.setTextVisible(False)
         self.message.setText(message)
         if then is not None:
             then()

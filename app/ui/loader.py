@@ -35,6 +35,7 @@ class Assets:
     tangent_v: np.ndarray | None
     face_ref: Any
     stats_ref: str
+    coverage: np.ndarray | None = None  # per vertex: 1 where the maps hold the surface
 
 
 def cache_dir() -> Path:
@@ -164,6 +165,7 @@ def load_assets(face_ref: Any, stats_ref: str,
         stats = registry.get_entry(stats_ref)
     say(0.8, "preparing synthesis")
     normal, tangent_u, tangent_v = facemaps.vertex_frames(face) if face.mesh is not None else (None, None, None)
+    coverage = facemaps.vertex_coverage(face) if face.mesh is not None else None
     warm = synthesis.Synthesizer(face.normals[:64, :64], face.mask[:64, :64], stats, face.placement)
     warm.replace(strokes.Stroke(np.array([[0.5, 0.5, 0.5], [0.55, 0.5, 0.6]]), id="warm-up"))
     writes = []
@@ -171,7 +173,7 @@ def load_assets(face_ref: Any, stats_ref: str,
         writes.append(lambda: facemaps.save_facemaps(face, face_cache))
     if stats_store is not None:
         writes.append(lambda: stats_store.put(demo.DEMO_ENTRY, stats, overwrite=True))
-    return Assets(face, stats, normal, tangent_u, tangent_v, face_ref, stats_ref), writes
+    return Assets(face, stats, normal, tangent_u, tangent_v, face_ref, stats_ref, coverage), writes
 
 
 def _quietly(write: Callable[[], None]) -> None:

@@ -10,6 +10,7 @@ approximate (SPEC §2.7): the title and a status-bar label say so.
 from __future__ import annotations
 
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -123,7 +124,7 @@ class MainWindow(QMainWindow):
         self.library.error.connect(self._error)
         self.mixing.error.connect(self._error)
         self.extraction.error.connect(self._error)
-        self.extraction.draw_requested.connect(self.open_face)
+        self.extraction.open_face = self.open_face
         self.extraction.extracted.connect(lambda _stats, uri: self.statusBar().showMessage(
             f"extracted statistics entry {uri}", 6000))
         self.library.use_requested.connect(self.use_statistics)
@@ -384,6 +385,7 @@ class MainWindow(QMainWindow):
             old.blockSignals(True)
             old.deleteLater()
         self.pen.session = self.map_pen.session = session
+        self.uv_label.setText("")
         mesh = session.face.mesh
         self.no_mesh_label.setVisible(mesh is None)
         self.split_action.setEnabled(mesh is not None)
@@ -401,7 +403,7 @@ class MainWindow(QMainWindow):
                 self.map_dock.hide()
             self._map_opened_for_face = False
             self.viewport.set_mesh(mesh.vertices, mesh.faces, mesh.uv, session.assets.normal,
-                                   session.assets.tangent_u, session.assets.tangent_v)
+                                   session.assets.tangent_u, session.assets.tangent_v, session.assets.coverage)
             self.viewport.frame_face(*facemaps.face_view(session.face))
         self.viewport.set_maps(session.synth.input, session.synth.output)
         self.overlay = StrokeOverlay(session.size, session.synth.n_scales, session.placement, session.synth.curve)
@@ -700,6 +702,10 @@ class MainWindow(QMainWindow):
         try:
             count = len(pj.read_project(path)[1].strokes)
         except pj.ProjectError:
+            return False
+        if env_flag("WRINKLES_NO_DIALOGS"):  # automation: nobody to ask; the file is set aside, not lost
+            print(f"wrinkles: a crashed session's drawing ({count} stroke(s)) was set aside beside {path.name}; "
+                  f"set {AUTO_RECOVER_ENV}=1 to recover it", file=sys.stderr)
             return False
         answer = QMessageBox.question(self, "Recover drawing",
                                       f"Wrinkle Studio did not close properly last time. Recover the {count} "

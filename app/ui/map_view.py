@@ -191,6 +191,10 @@ class MapView(QWidget):
         if not self._timer.isActive():
             self._timer.start()
 
+    def showEvent(self, event) -> None:
+        super().showEvent(event)
+        self.refresh()  # maps set while hidden (another tab, a closed dock) are drawn now
+
     def refresh(self) -> None:
         """Show the cached images now (a hidden view waits for `set_map` when it is shown)."""
         if not self.isVisible():

@@ -89,7 +89,7 @@ class PlacementEditor(QObject):
 
     def points(self) -> dict[str, np.ndarray]:
         """The landmarks set so far as points on the mesh (its own frame), for the 3D view."""
-        if self.surface is not None:
+        if self.face is None and self.surface is not None:
             return dict(self.marks)
         if self.face is None or self.face.mesh is None or not self.marks:
             return {}
@@ -136,6 +136,9 @@ class PlacementEditor(QObject):
 
     def set_landmark(self, name: str, uv: tuple[float, float]) -> None:
         """Put landmark `name` at `uv`; with all eight set, the template is placed on them."""
+        if name in self.marks and np.array_equal(self.marks[name], np.asarray(uv, dtype=np.float64)):
+            self.redraw()  # a click on the landmark where it is: nothing to do
+            return
         marks = {**self.marks, name: np.array(uv, dtype=np.float64)}
         moved = name in self.marks
         missing = [n for n in tpl.LANDMARK_NAMES if n not in marks]
@@ -303,6 +306,7 @@ class SurfacePicker(QObject):
         pos = event.position()
         if kind == QEvent.Type.MouseButtonPress and left:
             self._press = (pos.x(), pos.y())
+            self.viewport.setFocus(Qt.FocusReason.MouseFocusReason)  # Ctrl+Z now undoes these picks
             return True
         if kind == QEvent.Type.MouseButtonRelease and self._press is not None and left:
             start, self._press = self._press, None
@@ -314,7 +318,7 @@ class SurfacePicker(QObject):
     def click(self, x: float, y: float) -> bool:
         """Set the selected landmark under widget point (x, y); False (with a message) off the mesh."""
         editor = self.editor
-        if editor.surface is not None:
+        if editor.face is None and editor.surface is not None:
             point = self.viewport.pick_point(x, y)
             if point is None:
                 editor.message.emit("not on the mesh: click on the face")

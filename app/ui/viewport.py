@@ -50,8 +50,8 @@ GL_COLOR_BUFFER_BIT = 0x4000
 GL_DEPTH_BUFFER_BIT = 0x0100
 GL_UNPACK_ALIGNMENT = 0x0CF5
 
-VERTEX_FLOATS = 14  # position 3, normal 3, dP/du 3, dP/dv 3, uv 2
-ATTRIBUTES = ((0, 0, 3), (1, 3, 3), (2, 6, 3), (3, 9, 3), (4, 12, 2))  # location, offset, size
+VERTEX_FLOATS = 15  # position 3, normal 3, dP/du 3, dP/dv 3, uv 2, coverage 1
+ATTRIBUTES = ((0, 0, 3), (1, 3, 3), (2, 6, 3), (3, 9, 3), (4, 12, 2), (5, 14, 1))  # location, offset, size
 
 SKIN = (0.72, 0.52, 0.44)
 BACKGROUND_TOP = (0.20, 0.21, 0.24)
@@ -146,9 +146,12 @@ class Viewport(QOpenGLWidget):
     # ---- content -------------------------------------------------------------------
 
     def set_mesh(self, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, normals: np.ndarray,
-                 tangent_u: np.ndarray, tangent_v: np.ndarray) -> None:
-        """The mesh to show, with per-vertex normals and UV tangents (dP/du, dP/dv)."""
-        data = np.concatenate([vertices, normals, tangent_u, tangent_v, uv], axis=1)
+                 tangent_u: np.ndarray, tangent_v: np.ndarray, coverage: np.ndarray | None = None) -> None:
+        """The mesh to show, with per-vertex normals and UV tangents (dP/du, dP/dv) and where the
+        maps cover it (`facemaps.vertex_coverage`; None: everywhere). Uncovered parts are shaded
+        without the maps and are not picked."""
+        cover = np.ones(len(vertices)) if coverage is None else np.asarray(coverage, dtype=np.float64)
+        data = np.concatenate([vertices, normals, tangent_u, tangent_v, uv, cover[:, None]], axis=1)
         # unindexed triangles: PySide6's glDrawElements cannot take a buffer offset
         self._mesh_data = np.ascontiguousarray(data[np.asarray(faces).reshape(-1)], dtype=np.float32)
         self._vertex_count = len(self._mesh_data)

@@ -71,10 +71,13 @@ def test_a_scan_without_uvs_gets_its_landmarks_on_the_surface_then_its_maps(qtbo
     assert panel.views.currentWidget() is panel.view3d and panel.editor.tool == "landmarks"
     assert not panel.extract_button.isEnabled()
     size = np.ptp(panel.editor.surface.vertices, axis=0).max()
+    camera = panel.view3d.camera
+    pixel = 2.0 * camera.distance * np.tan(np.radians(camera.fov / 2)) / panel.view3d.height()  # at the target
     for i, name in enumerate(tpl.LANDMARK_NAMES[:-1]):
         assert panel.mark_choice.currentData() == name
         _click3d(panel, truth[name], pen=(i == 2))
-        assert np.linalg.norm(panel.editor.marks[name] - truth[name]) < 0.01 * size, name
+        # the click lands on a pixel centre: within a couple of pixels' footprint on a slanted surface
+        assert np.linalg.norm(panel.editor.marks[name] - truth[name]) < 3.0 * pixel, name
         assert name in panel.markers.spots
     asked = []
     panel.editor.reparametrize.connect(asked.append)
@@ -83,13 +86,24 @@ def test_a_scan_without_uvs_gets_its_landmarks_on_the_surface_then_its_maps(qtbo
     panel.editor.reparametrize.disconnect(asked.append)
     assert blocker.args[0], panel.bar.message.text()
     face = panel.face
-    assert face is not None and face.kind == "mesh-ellipsoid" and panel.editor.surface is None
+    assert face is not None and face.kind == "mesh-ellipsoid"
     picked = {n: panel.editor.points()[n] for n in tpl.LANDMARK_NAMES}
     assert len(asked) == 1
     reference = facemaps.load_face(bare, {n: [float(x) for x in p] for n, p in asked[0].items()}, size=256)
     assert np.array_equal(face.placement.vertices, reference.placement.vertices)
     assert max(np.linalg.norm(picked[n] - truth[n]) for n in tpl.LANDMARK_NAMES) < 0.02 * size
     assert panel.extract_button.isEnabled() and panel.view_buttons.button(0).isEnabled()
+    assert panel.editor.undo.count() == 9, "eight picks and the parametrization, each undoable"
+    panel.undo_button.click()
+    assert panel.face is None and len(panel.editor.marks) == 8 and panel.views.currentWidget() is panel.view3d
+    settle(150)  # the bare mesh is drawn (and its picking pass made) at the next paint
+    assert panel.view3d.pick_point(*panel.view3d.project(np.asarray([truth["nose_tip"]]))[0]) is not None
+    panel.redo_button.click()
+    assert panel.face is face and panel.view_buttons.button(0).isEnabled()
+    panel.show_view("2d")
+    settle(50)
+    assert panel.view.image.image is not None and panel.view.image.image.shape[:2] == (256, 256), \
+        "the map made while the 3D view showed is drawn when the 2D view comes back"
 
 
 def test_clicks_off_the_mesh_change_nothing(qtbot, panel, head):

@@ -244,8 +244,11 @@ def test_moving_a_landmark_of_a_mesh_over_the_ellipsoid_reparametrizes_it(window
         moved = facemaps.surface_landmarks(first, {**first.landmarks_uv, "chin": end})["chin"]
         assert np.linalg.norm(moved - xyz[tpl.LANDMARK_NAMES.index("chin")]) > 0.01
         assert panel.editor.undo.count() == 1
+        assert panel.view._normals is second.normals, "the 2D view shows the new maps"
+        assert np.allclose(panel.view3d._mesh_data[:, 12:14], second.mesh.uv[second.mesh.faces.reshape(-1)]), \
+            "the 3D view picks through the new UVs"
         panel.undo_button.click()
-        assert panel.face is first
+        assert panel.face is first and panel.view._normals is first.normals
     finally:
         panel.set_tool("navigate")
 
