@@ -620,9 +620,10 @@ def vertex_coverage(maps: FaceMaps) -> np.ndarray:
     return covered.astype(np.float32)
 
 
-def vertex_frames(maps: FaceMaps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def vertex_frames(maps: FaceMaps, coverage: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-vertex (N̂b, T̂, B̂) of the smooth base frame, for rendering the tangent-space maps
-    (vertices the maps do not cover, `vertex_coverage`, keep the mesh's own frame).
+    (vertices the maps do not cover, `vertex_coverage` — pass it if already computed — keep the
+    mesh's own frame).
 
     The maps' normals are relative to the smooth base frame (SPEC §2.6), not to the mesh's own
     shading frame: rendering them on the mesh's vertex normals would apply the nose, eyes and
@@ -642,7 +643,7 @@ def vertex_frames(maps: FaceMaps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     frame = ((f[r0, c0] * (1 - fc) + f[r0, c0 + 1] * fc) * (1 - fr)
              + (f[r0 + 1, c0] * (1 - fc) + f[r0 + 1, c0 + 1] * fc) * fr)
     inside = maps.mask[r0, c0] & maps.mask[r0, c0 + 1] & maps.mask[r0 + 1, c0] & maps.mask[r0 + 1, c0 + 1]
-    inside &= vertex_coverage(maps) > 0.5
+    inside &= (vertex_coverage(maps) if coverage is None else coverage) > 0.5
     tu = np.where(inside[:, None], frame[:, 0], tu)
     tv = np.where(inside[:, None], frame[:, 1], tv)
     normal = np.where(inside[:, None], _unit(frame[:, 2]), normal)
@@ -792,14 +793,19 @@ def surface_points(maps: FaceMaps, uv: np.ndarray) -> np.ndarray:
     of the nearest covered texel, NaN where none lies within two pixels."""
     if maps.positions is None:
         raise FaceMapsError("these face maps have no surface positions (not made from a mesh)")
-    rows, cols = np.nonzero(maps.mask)
+    size = maps.size
     out = np.full((len(uv), 3), np.nan)
     for k, (u, v) in enumerate(np.asarray(uv, dtype=np.float64).reshape(-1, 2)):
-        r, c = conventions.uv_to_pixel(u, v, maps.size)
-        d2 = (rows - r) ** 2 + (cols - c) ** 2
+        r, c = conventions.uv_to_pixel(u, v, size)
+        r0, r1 = max(int(np.floor(r)) - 2, 0), min(int(np.ceil(r)) + 3, size)
+        c0, c1 = max(int(np.floor(c)) - 2, 0), min(int(np.ceil(c)) + 3, size)
+        rows, cols = np.nonzero(maps.mask[r0:r1, c0:c1])  # only texels within two pixels can qualify
+        if rows.size == 0:
+            continue
+        d2 = (rows + r0 - r) ** 2 + (cols + c0 - c) ** 2
         i = int(np.argmin(d2))
         if d2[i] <= 4.0:
-            out[k] = maps.positions[rows[i], cols[i]]
+            out[k] = maps.positions[rows[i] + r0, cols[i] + c0]
     return out
 
 

@@ -43,6 +43,7 @@ from app.ui.face_form import MESH, FaceSourceForm
 from app.ui.job_bar import JobBar
 from app.ui.loader import env_flag, face_load_options
 from app.ui.map_view import MapView
+from app.ui.picking import ClickPicker
 from app.ui.placement_editor import TOOLS, PlacementEditor, SurfaceMarkers, SurfacePicker
 from app.ui.viewport import Viewport
 from stats_library import registry
@@ -119,7 +120,10 @@ class ExtractionPanel(QWidget):
         self.editor.message.connect(self._say)
         self.editor.reparametrize.connect(self._reparametrize)
         self.editor.selected_changed.connect(lambda _name: self._update_marks())
-        self.surface_picker = SurfacePicker(self.view3d, self.editor, self)
+        self.surface_picker = SurfacePicker(self.view3d, self.editor)
+        self.clicks3d = ClickPicker(self, escape=False)  # armed while the landmarks tool is chosen
+        self.clicks3d.watch(self.view3d, lambda x, y: (x, y))
+        self.clicks3d.picked.connect(lambda at: self.surface_picker.click(*at))
         self.markers = SurfaceMarkers(self.view3d, self.editor)
         layout = QVBoxLayout(self)
         layout.addLayout(form)
@@ -358,6 +362,7 @@ class ExtractionPanel(QWidget):
     def set_tool(self, tool: str) -> None:
         """Navigate, pick landmarks or drag template vertices on the map."""
         self.editor.set_tool(tool)
+        self.clicks3d.set_armed(tool == "landmarks")
         button = self.tools.button(TOOLS.index(tool))
         if not button.isChecked():
             button.setChecked(True)
@@ -488,8 +493,9 @@ class ExtractionPanel(QWidget):
         self.view.set_map(face.normals)
         self.view.notice.setText("approximate face (photo)" if face.approximate else "")
         if face.mesh is not None:
-            self.view3d.set_mesh(face.mesh.vertices, face.mesh.faces, face.mesh.uv, *facemaps.vertex_frames(face),
-                                 coverage=facemaps.vertex_coverage(face))
+            coverage = facemaps.vertex_coverage(face)
+            self.view3d.set_mesh(face.mesh.vertices, face.mesh.faces, face.mesh.uv,
+                                 *facemaps.vertex_frames(face, coverage), coverage=coverage)
             self.view3d.set_maps(face.normals, face.normals)
             if frame:
                 self.view3d.frame_face(*facemaps.face_view(face))

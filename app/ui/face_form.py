@@ -33,7 +33,6 @@ KINDS = ("Normal map", "Displacement image", "Mesh", "Photo (approximate)")
 NORMAL_MAP, DISPLACEMENT, MESH, PHOTO = KINDS
 SIZES = (256, 512, 1024, 2048)
 FACE_FILTER = "Faces (*.png *.jpg *.jpeg *.exr *.obj *.ply *.stl *.off *.glb *.gltf *.h5);;All files (*)"
-MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".glb", ".gltf"}
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".exr"}
 IMAGE_KINDS = {"normal-map": NORMAL_MAP, "displacement": DISPLACEMENT, "photo": PHOTO}
 
@@ -149,7 +148,7 @@ class FaceSourceForm(QWidget):
         """Preset the kind for a newly chosen file: meshes by their suffix, images by a look at
         their colours (`facemaps.guess_image_kind`); the user can change it."""
         path = Path(text.strip())
-        if path.suffix.lower() in MESH_SUFFIXES:
+        if path.suffix.lower() in facemaps.MESH_SUFFIXES:
             self.kind.setCurrentText(MESH)
         elif path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
             self.kind.setCurrentText(IMAGE_KINDS[facemaps.guess_image_kind(path)])

@@ -164,8 +164,9 @@ def load_assets(face_ref: Any, stats_ref: str,
     else:
         stats = registry.get_entry(stats_ref)
     say(0.8, "preparing synthesis")
-    normal, tangent_u, tangent_v = facemaps.vertex_frames(face) if face.mesh is not None else (None, None, None)
     coverage = facemaps.vertex_coverage(face) if face.mesh is not None else None
+    normal, tangent_u, tangent_v = (facemaps.vertex_frames(face, coverage) if face.mesh is not None
+                                    else (None, None, None))
     warm = synthesis.Synthesizer(face.normals[:64, :64], face.mask[:64, :64], stats, face.placement)
     warm.replace(strokes.Stroke(np.array([[0.5, 0.5, 0.5], [0.55, 0.5, 0.6]]), id="warm-up"))
     writes = []

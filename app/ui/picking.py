@@ -3,7 +3,8 @@
 `ClickPicker` is an event filter on the 3D viewport and the 2D map view. It must be installed
 after their `PenInput` filters, because Qt asks the most recently installed filter first: an
 armed picker consumes the click, so nothing is drawn. Unarmed, every event passes through.
-Escape (or `set_armed(False)`) disarms it.
+Escape (or `set_armed(False)`) disarms it, unless it was made with `escape=False` (a tool that
+stays armed while it is chosen).
 """
 
 from __future__ import annotations
@@ -32,9 +33,10 @@ class ClickPicker(QObject):
     picked = Signal(object)  # (u, v) under the click, or None off the face
     armed_changed = Signal(bool)
 
-    def __init__(self, window: QWidget) -> None:
+    def __init__(self, window: QWidget, escape: bool = True) -> None:
         super().__init__(window)
         self.armed = False
+        self.escape = escape
         self._picks: dict[QObject, Pick] = {}
         self._pressed: QObject | None = None  # the widget a click started on
         self._start = QPointF()
@@ -52,7 +54,7 @@ class ClickPicker(QObject):
         """Start (True) or stop (False) consuming clicks."""
         on = bool(on)
         self._pressed = None
-        self._escape.setEnabled(on)
+        self._escape.setEnabled(on and self.escape)
         if on != self.armed:
             self.armed = on
             self.armed_changed.emit(on)

@@ -10,7 +10,8 @@ landmarks)` and the maths
 (placement, surface points) is the engine's. Maps over the fitted ellipsoid depend on the
 landmarks: there a landmark edit asks for a re-load (`reparametrize`) instead.
 
-In the 3D view (`SurfacePicker`, markers by `SurfaceMarkers`) a click sets the selected landmark
+In the 3D view (`SurfacePicker` fed by a `picking.ClickPicker`, markers by `SurfaceMarkers`) a
+click sets the selected landmark
 on the surface: through the maps' UV when the face has maps, as a 3D point on a bare mesh — a
 scan without UVs gets its eight landmarks this way before it can be parametrized.
 """
@@ -27,14 +28,12 @@ from PySide6.QtWidgets import QWidget
 
 from app.engine import facemaps
 from app.engine import template as tpl
+from app.ui.tablet import MOUSE_EVENTS, TABLET_EVENTS
 
 TOOLS = ("navigate", "landmarks", "vertices")
 GRAB_PX = 10.0  # a press this close (canvas pixels) to a landmark or vertex grabs it
-CLICK_SLOP_PX = 4.0  # a 3D-view press and release this close together is a click, not a camera drag
-MOUSE_EVENTS = {QEvent.Type.MouseButtonPress, QEvent.Type.MouseMove, QEvent.Type.MouseButtonRelease}
 TABLET_AS_MOUSE = {QEvent.Type.TabletPress: QEvent.Type.MouseButtonPress, QEvent.Type.TabletMove: QEvent.Type.MouseMove,
                    QEvent.Type.TabletRelease: QEvent.Type.MouseButtonRelease}
-TABLET_EVENTS = set(TABLET_AS_MOUSE)
 
 State = tuple[Any, dict[str, np.ndarray]]
 
@@ -280,44 +279,19 @@ class PlacementEditor(QObject):
             self.move_vertex(key[0], key[1], uv)
 
 
-class SurfacePicker(QObject):
-    """Landmark picking in the 3D view: with the *landmarks* tool a left click (or a pen tap)
-    sets the selected landmark where the ray meets the mesh — through the face maps' UV when
-    there are maps, as a surface point on a bare mesh. Other buttons and drags stay the camera's."""
+class SurfacePicker:
+    """Landmark picking in the 3D view: `click(x, y)` (a `picking.ClickPicker` armed while the
+    *landmarks* tool is chosen delivers mouse clicks and pen taps) sets the selected landmark where
+    the ray meets the mesh — through the face maps' UV when there are maps, as a surface point on
+    a bare mesh. Other buttons and drags stay the camera's."""
 
-    def __init__(self, viewport, editor: PlacementEditor, parent: QObject | None = None) -> None:
-        super().__init__(parent)
+    def __init__(self, viewport, editor: PlacementEditor) -> None:
         self.viewport, self.editor = viewport, editor
-        self._press: tuple[float, float] | None = None
-        viewport.installEventFilter(self)
-
-    def eventFilter(self, watched: QObject, event: QEvent) -> bool:
-        kind = event.type()
-        if self.editor.tool != "landmarks" or (kind not in MOUSE_EVENTS and kind not in TABLET_EVENTS):
-            return False
-        tablet = kind in TABLET_EVENTS
-        if tablet:
-            event.accept()
-            kind, left = TABLET_AS_MOUSE[kind], True
-        else:
-            left = event.button() == Qt.MouseButton.LeftButton or bool(event.buttons() & Qt.MouseButton.LeftButton)
-            if event.modifiers() != Qt.KeyboardModifier.NoModifier:
-                return False  # Shift/Alt-drag moves the light
-        pos = event.position()
-        if kind == QEvent.Type.MouseButtonPress and left:
-            self._press = (pos.x(), pos.y())
-            self.viewport.setFocus(Qt.FocusReason.MouseFocusReason)  # Ctrl+Z now undoes these picks
-            return True
-        if kind == QEvent.Type.MouseButtonRelease and self._press is not None and left:
-            start, self._press = self._press, None
-            if abs(pos.x() - start[0]) + abs(pos.y() - start[1]) <= CLICK_SLOP_PX:
-                self.click(pos.x(), pos.y())
-            return True
-        return self._press is not None or tablet
 
     def click(self, x: float, y: float) -> bool:
         """Set the selected landmark under widget point (x, y); False (with a message) off the mesh."""
         editor = self.editor
+        self.viewport.setFocus(Qt.FocusReason.MouseFocusReason)  # Ctrl+Z now undoes these picks
         if editor.face is None and editor.surface is not None:
             point = self.viewport.pick_point(x, y)
             if point is None:
@@ -343,22 +317,28 @@ class SurfaceMarkers(QWidget):
         self.viewport, self.editor = viewport, editor
         self.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents, True)
         self.setAttribute(Qt.WidgetAttribute.WA_NoSystemBackground, True)
-        self.spots: dict[str, tuple[float, float]] = {}
+        self.points: dict[str, np.ndarray] = {}  # on the mesh; re-read when the landmarks change
+        self.spots: dict[str, tuple[float, float]] = {}  # where they show; re-projected as the camera moves
         viewport.installEventFilter(self)
-        viewport.camera_changed.connect(self.refresh)
+        viewport.camera_changed.connect(self.reproject)
         editor.changed.connect(lambda _face: self.refresh())
-        editor.selected_changed.connect(lambda _name: self.refresh())
+        editor.selected_changed.connect(lambda _name: self.update())
 
     def eventFilter(self, watched: QObject, event: QEvent) -> bool:
         if event.type() == QEvent.Type.Resize:
             self.setGeometry(self.viewport.rect())
-            self.refresh()
+            self.reproject()
         return False
 
     def refresh(self) -> None:
-        points = self.editor.points()
-        names = list(points)
-        xy = self.viewport.project(np.stack([points[n] for n in names])) if names else np.zeros((0, 2))
+        """The landmarks changed: find them on the mesh again."""
+        self.points = self.editor.points()
+        self.reproject()
+
+    def reproject(self) -> None:
+        """The camera moved: place the markers again."""
+        names = list(self.points)
+        xy = self.viewport.project(np.stack([self.points[n] for n in names])) if names else np.zeros((0, 2))
         self.spots = {n: (float(p[0]), float(p[1])) for n, p in zip(names, xy) if np.isfinite(p).all()}
         self.update()
 
