@@ -125,8 +125,9 @@ def cmd_stats_list(args) -> int:
     store = open_store(args.store)
     for name in store.list():
         info = store.describe(name)
+        note = "\tOUTDATED: extract it again" if info.get("outdated") else ""
         print(f"{name}\t{info['resolution']}px\t{info['n_scales']} scales\t{info['template_id']}\t"
-              f"{info['source'].get('file', '')}\t{info['description']}")
+              f"{info['source'].get('file', '')}\t{info['description']}{note}")
     return 0
 
 

@@ -49,14 +49,29 @@ def _strokes(size: int, count: int, seed: int, length_px: float | tuple[float, f
     return out
 
 
+def _catmull_rom(table, k, i0, fr):
+    """Rows `table[cell, k, :]` read at i0 + fr with the engine's C¹ interpolation (vectorized)."""
+    last = table.shape[-1] - 1
+    take = lambda i: np.take_along_axis(table[np.arange(len(k)), k], np.clip(i, 0, last)[:, None], 1)[:, 0]  # noqa: E731
+    p1, p2 = take(i0), take(i0 + 1)
+    p0 = np.where(i0 >= 1, take(i0 - 1), -p2)
+    p3 = np.where(i0 + 2 <= last, take(i0 + 2), 0.0)
+    value = 0.5 * (2 * p1 + (p2 - p0) * fr + (2 * p0 - 5 * p1 + 4 * p2 - p3) * fr ** 2
+                   + (3 * p1 - p0 - 3 * p2 + p3) * fr ** 3)
+    return np.maximum(value, 0.0)
+
+
 def numpy_commit(engine, stroke) -> np.ndarray:
-    """The stroke's band augmented in plain NumPy: soft-nearest segments, lookup, composition."""
-    from app.engine.synthesis import CUTOFF, SIGMA_W, stroke_geometry
+    """The stroke's band augmented in plain NumPy: per scale, soft-nearest over its segments
+    with the tangent direction, the C¹ profile lookup over the dual-graph cells, composition
+    (no box filter near the centre-line)."""
+    from app.engine.synthesis import CUTOFF, SIGMA_W, stroke_wrinkles, wrinkle_rows
 
     size = engine.size
-    geometry = stroke_geometry(stroke, size, engine.n_scales, engine.curve, engine.mode, engine.placement)
+    (wrinkle,) = stroke_wrinkles(stroke, size, engine.n_scales, engine.curve, engine.mode, engine.placement,
+                                 engine.fades)
     omega = {}
-    for s, segs in enumerate(geometry):
+    for s, segs in enumerate(wrinkle_rows(wrinkle)):
         if not len(segs):
             continue
         reach = engine.reach[s]
@@ -74,8 +89,12 @@ def numpy_commit(engine, stroke) -> np.ndarray:
         ri = np.sqrt(d2)
         sw = w.sum(1)
         r = (w * ri).sum(1) / sw
-        dvec = (w[..., None] * diff / np.maximum(ri, 1e-300)[..., None]).sum(1)
-        mu = (w * (segs[:, 4] + t * (segs[:, 5] - segs[:, 4]))).sum(1) / sw
+        tang = segs[None, :, 6:8] + t[..., None] * (segs[None, :, 8:10] - segs[None, :, 6:8])
+        normal = np.stack([-tang[..., 1], tang[..., 0]], -1)
+        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-300)
+        normal *= np.where((normal * diff).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+        dvec = (w[..., None] * normal).sum(1)
+        mu = (w * (segs[:, 4] + t * (segs[:, 5] - segs[:, 4])) * segs[:, 10]).sum(1) / sw
         dlen = np.maximum(np.hypot(dvec[:, 0], dvec[:, 1]), 1e-300)
         dx, dy = dvec[:, 0] / dlen, -dvec[:, 1] / dlen
         rs = r * engine.ratio
@@ -88,15 +107,13 @@ def numpy_commit(engine, stroke) -> np.ndarray:
         wts = engine.weights[rows.ravel(), cols.ravel()]
         ok = (ids >= 0) & (wts > 0) & engine.valid[s][np.maximum(ids, 0)]
         table = engine.profiles[s]
-        cellwise = np.stack([
-            table[c, k0, i0] * (1 - fr) * (1 - fa) + table[c, k0, i0 + 1] * fr * (1 - fa)
-            + table[c, k1, i0] * (1 - fr) * fa + table[c, k1, i0 + 1] * fr * fa
-            for c in (np.maximum(ids[:, j], 0) for j in range(4))], 1)
+        cellwise = np.stack([_catmull_rom(table[c], k0, i0, fr) * (1 - fa) + _catmull_rom(table[c], k1, i0, fr) * fa
+                             for c in (np.maximum(ids[:, j], 0) for j in range(4))], 1)
         norm = (wts * ok).sum(1)
         blended = np.divide((cellwise * wts * ok).sum(1), norm, out=np.zeros_like(norm, dtype=np.float64),
                             where=norm > 0)
         theta = mu * blended
-        theta[(rs > engine.extent_stats[s]) | (rs >= engine.profiles.shape[3] - 1)] = 0.0
+        theta[(rs > engine.extent_stats[s]) | (rs >= engine.profiles.shape[3] - 1) | (np.sqrt(rmin2[:, 0]) > reach)] = 0
         omega[s] = (rows.ravel(), cols.ravel(), theta * dy, -theta * dx)
     out = engine.input.astype(np.float64).copy()
     for rows, cols, wx, wy in omega.values():
@@ -157,7 +174,7 @@ def run(select: list[str]) -> Iterator[Figure]:
             times = []
             for k in range(2, len(live.points) + 1):
                 t0 = time.perf_counter()
-                engine.replace(live.copy(points=live.points[:k], id="live"))
+                engine.replace(live.copy(points=live.points[:k], id="live"), open_end=True)
                 times.append(time.perf_counter() - t0)
             engine.remove("live")
             rate = 1.0 / float(np.median(times))

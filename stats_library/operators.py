@@ -14,6 +14,8 @@ Decisions:
   profile, as in Eq. 2 (θ^P = 0 where no line was traced). Sums are formed in float64 and
   rounded to float32 once, so re-evaluating a recipe is bit-exact. Negative blend weights
   (extrapolation) are allowed; the result is clipped at 0 since Θ is an angle magnitude.
+- `noise_floor` follows `theta`: scaled with it, `Σ |w_i| · floor_i` in a blend (a bound on
+  the combined noise), taken with the cells in a mix.
 - `lines` of a blend is `round(Σ |w_i| · lines_i)`, raised to 1 in every bin where an input of
   non-zero weight has lines, so a cell that carries statistics in any input still does (SPEC
   §3 drops cells without lines). Weights (1, 0) return the first entry's `lines` exactly.
@@ -61,10 +63,12 @@ def scale(
     chosen = None if scales is None else _scale_numbers(stats, scales)
     rows = np.arange(stats.n_scales) if chosen is None else np.array(chosen) - 1
     theta = stats.theta.copy()
+    floor = stats.noise_floor.copy()
     block = np.ix_(rows, cells)
     theta[block] = (theta[block].astype(np.float64) * factor).astype(np.float32)
+    floor[block] = (floor[block].astype(np.float64) * factor).astype(np.float32)
     recipe = {"op": "scale", "factor": factor, "regions": keys, "scales": chosen, "input": input_recipe(stats)}
-    return _result(stats, theta, stats.lines.copy(), recipe, dict(stats.source))
+    return _result(stats, theta, stats.lines.copy(), recipe, dict(stats.source), floor)
 
 
 def blend(inputs: Iterable[tuple[WrinkleStatistics, float]]) -> WrinkleStatistics:
@@ -84,18 +88,20 @@ def blend(inputs: Iterable[tuple[WrinkleStatistics, float]]) -> WrinkleStatistic
         check_compatible(reference, other)
     theta = np.zeros(reference.theta.shape, dtype=np.float64)
     lines = np.zeros(reference.lines.shape, dtype=np.float64)
+    floor = np.zeros(reference.noise_floor.shape, dtype=np.float64)
     observed = np.zeros(reference.lines.shape, dtype=bool)
     for stats, weight in pairs:
         if weight == 0:
             continue
         theta += weight * on_grid(stats, reference).astype(np.float64)
         lines += abs(weight) * stats.lines
+        floor += abs(weight) * stats.noise_floor
         observed |= stats.lines > 0
     lines = np.minimum(np.rint(lines), np.iinfo(np.int32).max).astype(np.int32)
     lines[observed & (lines == 0)] = 1
     recipe = {"op": "blend", "inputs": [{"weight": w, "input": input_recipe(s)} for s, w in pairs]}
     return _result(reference, np.maximum(theta, 0.0).astype(np.float32), lines, recipe,
-                   _sources([s for s, _ in pairs]))
+                   _sources([s for s, _ in pairs]), floor.astype(np.float32))
 
 
 def mix(
@@ -112,6 +118,7 @@ def mix(
         raise StatisticsError(f"mix default must be statistics, not {type(default).__name__}")
     theta = default.theta.copy()
     lines = default.lines.copy()
+    floor = default.noise_floor.copy()
     owner: dict[int, str] = {}
     regions: dict[str, Any] = {}
     for key, stats in items:
@@ -126,9 +133,10 @@ def mix(
             owner[cell] = name
         theta[:, cells] = on_grid(stats, default)[:, cells]
         lines[:, cells] = stats.lines[:, cells]
+        floor[:, cells] = stats.noise_floor[:, cells]
         regions[name] = input_recipe(stats)
     recipe = {"op": "mix", "regions": regions, "default": input_recipe(default)}
-    return _result(default, theta, lines, recipe, _sources([default] + [s for _, s in items]))
+    return _result(default, theta, lines, recipe, _sources([default] + [s for _, s in items]), floor)
 
 
 # ---- helpers shared by the operators (public where other modules or tests need them) ------
@@ -233,9 +241,9 @@ def _region_name_cells(stats: WrinkleStatistics, name: str) -> np.ndarray:
 
 
 def _result(reference: WrinkleStatistics, theta: np.ndarray, lines: np.ndarray, recipe: dict[str, Any],
-            source: dict[str, Any]) -> WrinkleStatistics:
+            source: dict[str, Any], noise_floor: np.ndarray) -> WrinkleStatistics:
     return reference.with_theta(theta, recipe, lines=lines, source=source, description=format_recipe(recipe),
-                                params=dict(reference.params))
+                                params=dict(reference.params), noise_floor=noise_floor)
 
 
 def _sources(entries: list[WrinkleStatistics]) -> dict[str, Any]:

@@ -23,7 +23,9 @@ class WrinkleStatistics:
 
     `theta[s, c, k, t]` is the mean normal-rotation angle (radians) at distance `t` pixels
     from a center-line, for scale `s`, template cell `c` and direction bin `k`; `lines`
-    counts the traced cross-sections behind each profile. Distances are in pixels of a map
+    counts the traced cross-sections behind each profile. `noise_floor[s, c]` is the cell's
+    background level of Θ_s (radians; the median over its pixels), against which the lines
+    were weighed (zeros: none known, e.g. a hand-made entry). Distances are in pixels of a map
     of side `resolution`.
     """
 
@@ -42,6 +44,7 @@ class WrinkleStatistics:
         default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     )
     provenance: dict[str, Any] = dataclasses.field(default_factory=dict)
+    noise_floor: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.theta = np.ascontiguousarray(self.theta, dtype=np.float32)
@@ -50,6 +53,9 @@ class WrinkleStatistics:
         self.sigmas_px = np.ascontiguousarray(self.sigmas_px, dtype=np.float32)
         self.resolution = int(self.resolution)
         self.cell_regions = [str(r) for r in self.cell_regions]
+        if self.noise_floor is None:
+            self.noise_floor = np.zeros(self.theta.shape[:2], dtype=np.float32)
+        self.noise_floor = np.ascontiguousarray(self.noise_floor, dtype=np.float32)
         self.validate()
 
     @property
@@ -85,6 +91,10 @@ class WrinkleStatistics:
             raise StatisticsError(f"{len(self.cell_regions)} cell_regions for {cells} cells")
         if not np.all(np.isfinite(t)):
             raise StatisticsError("theta holds NaN or infinite values")
+        if self.noise_floor.shape != (m, cells):
+            raise StatisticsError(f"noise_floor has shape {self.noise_floor.shape}, expected {(m, cells)}")
+        if not np.all(np.isfinite(self.noise_floor)) or np.any(self.noise_floor < 0):
+            raise StatisticsError("noise_floor holds negative, NaN or infinite values")
         if np.any(self.lines < 0):
             raise StatisticsError("lines holds negative counts")
         if self.resolution <= 0:
@@ -130,6 +140,7 @@ class WrinkleStatistics:
                 "cells": len(cells),
                 "peak_theta": [float(self.theta[s, cells].max()) for s in range(self.n_scales)],
                 "lines": [int(self.lines[s, cells].sum()) for s in range(self.n_scales)],
+                "noise_floor": [float(np.median(self.noise_floor[s, cells])) for s in range(self.n_scales)],
             }
         info["regions"] = regions
         return info

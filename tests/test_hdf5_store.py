@@ -43,6 +43,7 @@ def make_stats(seed: int = 0, m: int = 6, cells: int = 12, radius: int = 20) -> 
         description=f"synthetic face {seed} — ünïcode",
         created="2025-01-02T03:04:05+00:00",
         provenance={"op": "extract", "args": {"size": 1024}},
+        noise_floor=rng.random((m, cells), dtype=np.float32) * 0.001,
     )
 
 
@@ -82,9 +83,9 @@ def test_round_trip_is_bit_exact(tmp_path: Path) -> None:
 def test_file_layout_matches_spec(lib: HDF5Store) -> None:
     with h5py.File(lib.path, "r") as f:
         assert f.attrs["format"] == "wrinkle-stats"
-        assert int(f.attrs["version"]) == 1
+        assert int(f.attrs["version"]) == 2
         entry = f["entries/forehead_A"]
-        for key in ("theta", "lines", "extent", "cell_regions"):
+        for key in ("theta", "lines", "extent", "cell_regions", "noise_floor"):
             assert entry[key].chunks is not None, key
             assert entry[key].compression == "gzip", key
         assert entry["theta"].dtype == np.float32 and entry["lines"].dtype == np.int32
@@ -170,7 +171,7 @@ def _foreign(path: Path) -> None:
 
 def _newer(path: Path) -> None:
     with h5py.File(path, "a") as f:
-        f.attrs["version"] = 2
+        f.attrs["version"] = 3
 
 
 def _text(path: Path) -> None:
@@ -192,7 +193,7 @@ FILE_PROBLEMS = [
     (_truncate, "truncated"),
     (_text, "not an HDF5 file"),
     (_foreign, "not a wrinkle-statistics library"),
-    (_newer, "library version 2 is newer"),
+    (_newer, "library version 3 is newer"),
 ]
 ENTRY_PROBLEMS = [
     (_no_lines, "lib.h5: entry 'forehead_A' has no dataset 'lines'"),
@@ -231,6 +232,29 @@ def test_bad_entry_is_refused_and_untouched(lib: HDF5Store, spoil, problem: str)
         assert problem in str(info.value)
     assert_identical(lib.get("forehead_B"), make_stats(2))
     assert sha256(lib.path) == before
+
+
+def test_entries_of_library_version_1_are_refused_with_a_way_out(lib: HDF5Store) -> None:
+    """Version-1 entries hold plain-mean profiles (no noise floor): listed and described, marked
+    outdated, refused for use with one line saying how to make them again; others stay usable."""
+    with h5py.File(lib.path, "a") as f:
+        f.attrs["version"] = 1
+        del f["entries/forehead_A/noise_floor"]
+    before = sha256(lib.path)
+    assert lib.list() == ["forehead_A", "forehead_B"]
+    info = lib.describe("forehead_A")
+    assert "older Wrinkle Studio" in info["outdated"] and lib.describe("forehead_B")["outdated"] is None
+    with pytest.raises(StoreError) as caught:
+        lib.get("forehead_A")
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith(f"{lib.path}: entry 'forehead_A'")
+    assert "visage_é.exr" in message and "wrinkles extract" in message
+    assert_identical(lib.get("forehead_B"), make_stats(2))
+    assert sha256(lib.path) == before
+    lib.put("forehead_C", make_stats(3))
+    with h5py.File(lib.path, "r") as f:
+        assert int(f.attrs["version"]) == 2
+    assert_identical(lib.get("forehead_C"), make_stats(3))
 
 
 # ---- durability ---------------------------------------------------------------------------

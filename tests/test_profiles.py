@@ -76,8 +76,11 @@ def ref_bilinear(img, row, col):
             + fr * ((1 - fc) * img[r0 + 1, c0] + fc * img[r0 + 1, c0 + 1]))
 
 
-def ref_trace(theta, v, mask, centre, boundary, cells, n_cells, max_len):
+def ref_trace(theta, v, mask, centre, boundary, cells, n_cells, max_len, floor=None, power=0.0):
+    """Every pixel's line, sampled plainly; with a per-cell `floor`, samples reduced in quadrature
+    and each line weighted by its reduced peak to the `power` (lines without weight not counted)."""
     sums = np.zeros((n_cells, 8, max_len + 1))
+    weights = np.zeros((n_cells, 8))
     lines = np.zeros((n_cells, 8), int)
     for r in range(theta.shape[0]):
         for c in range(theta.shape[1]):
@@ -93,10 +96,18 @@ def ref_trace(theta, v, mask, centre, boundary, cells, n_cells, max_len):
                 continue
             dx, dy = dx / length, dy / length
             k = int(math.floor(math.atan2(dy, dx) / (math.pi / 4) + 0.5)) % 8
-            for t in range(int(math.floor(length)) + 1):
-                sums[cells[x0], k, t] += ref_bilinear(theta, x0[0] - t * dy, x0[1] + t * dx)
-            lines[cells[x0], k] += 1
-    return sums, lines
+            cell = cells[x0]
+            f = 0.0 if floor is None else float(floor[cell])
+            samples = [math.sqrt(max(ref_bilinear(theta, x0[0] - t * dy, x0[1] + t * dx) ** 2 - f * f, 0.0))
+                       for t in range(int(math.floor(length)) + 1)]
+            weight = 1.0 if power == 0 else max(samples) ** power
+            if weight <= 0:
+                continue
+            for t, value in enumerate(samples):
+                sums[cell, k, t] += weight * value
+            weights[cell, k] += weight
+            lines[cell, k] += 1
+    return sums, weights, lines
 
 
 def _random_face(size, seed, smooth=2.0, amp=6.0):
@@ -119,25 +130,42 @@ def test_kernels_agree_with_plain_reference(seed):
         ref_c, ref_b = ref_marks(theta, v, mask, max_len)
         assert np.array_equal(centre, ref_c) and np.array_equal(boundary, ref_b)
         assert centre.any() and boundary.any()
-        sums, lines = profiles.trace_cross_sections(theta, v, mask, centre, boundary, cells, 16, max_len)
-        ref_sums, ref_lines = ref_trace(theta, v, mask, centre, boundary, cells, 16, max_len)
+        sums, weights, lines = profiles.trace_cross_sections(theta, v, mask, centre, boundary, cells, 16, max_len)
+        ref_sums, ref_weights, ref_lines = ref_trace(theta, v, mask, centre, boundary, cells, 16, max_len)
         assert np.array_equal(lines, ref_lines) and lines.sum() > 50
+        assert np.array_equal(weights, lines), "the plain mean weighs every line by one"
         np.testing.assert_allclose(sums, ref_sums, rtol=1e-6, atol=1e-9)
+        floor = np.random.default_rng(seed).uniform(0.0, np.median(theta[mask]), 16)
+        sums, weights, lines = profiles.trace_cross_sections(theta, v, mask, centre, boundary, cells, 16, max_len,
+                                                             floor=floor, power=4.0)
+        ref_sums, ref_weights, ref_lines = ref_trace(theta, v, mask, centre, boundary, cells, 16, max_len, floor, 4.0)
+        assert np.array_equal(lines, ref_lines) and 0 < lines.sum() < ref_lines.size * 1000
+        np.testing.assert_allclose(weights, ref_weights, rtol=1e-5, atol=1e-6 * ref_weights.max())
+        np.testing.assert_allclose(sums, ref_sums, rtol=1e-5, atol=1e-6 * ref_sums.max())
 
 
-def test_patch_statistics_is_sum_over_lines_with_zero_past_the_end():
+@pytest.mark.parametrize("factor, power", [(0.0, 0.0), (0.75, 3.0)])
+def test_patch_statistics_is_the_weighted_mean_over_lines_with_zero_past_the_end(factor, power):
+    """Eq. 2 (`0, 0`: the paper's plain mean) and the robust default (noise floor per cell read
+    from the lower quartile of Θ_s, strength-weighted lines), against the plain reference."""
     size, max_len = 40, 12
     normals = _random_face(size, 5)
     mask = np.ones((size, size), bool)
     cells = (np.arange(size)[:, None] // 20) * 2 + np.arange(size)[None, :] // 20
-    params = profiles.ExtractionParams(sigmas_at_1024=(25.6, 51.2), max_length_at_1024=max_len * 1024 / size)
+    params = profiles.ExtractionParams(sigmas_at_1024=(25.6, 51.2), max_length_at_1024=max_len * 1024 / size,
+                                       noise_floor_factor=factor, strength_power=power)
     stats = profiles.patch_statistics(normals, mask, cells, ["a", "b", "c", "d"], "t", "x", params)
     maps = detail.detail_maps(normals, mask, params.sigmas_px(size))
     for s in range(2):
+        floor = np.array([np.quantile(maps.theta[s][cells == c], 0.25) for c in range(4)]) * math.sqrt(2) \
+            / math.sqrt(2 * math.log(4 / 3))
+        np.testing.assert_allclose(stats.noise_floor[s], floor, rtol=1e-5)
         centre, boundary = ref_marks(maps.theta[s], maps.v[s], mask, max_len)
-        sums, lines = ref_trace(maps.theta[s], maps.v[s], mask, centre, boundary, cells, 4, max_len)
-        expect = np.where(lines[..., None] > 0, sums / np.maximum(lines[..., None], 1), 0)
-        np.testing.assert_allclose(stats.theta[s], expect, rtol=1e-5, atol=1e-9)
+        sums, weights, lines = ref_trace(maps.theta[s], maps.v[s], mask, centre, boundary, cells, 4, max_len,
+                                         factor * floor, power)
+        expect = np.where(weights[..., None] > 0, sums / np.where(weights > 0, weights, 1)[..., None], 0)
+        np.testing.assert_allclose(stats.theta[s], expect, rtol=1e-4, atol=1e-6 * expect.max())
+        assert np.array_equal(stats.lines[s], lines)
         assert np.array_equal(stats.lines[s], lines)
     assert stats.theta.shape == (2, 4, 8, max_len + 1)
 
@@ -217,7 +245,8 @@ def test_straight_furrow_profile_matches_one_dimensional_angle_profile():
     mask = np.ones((size, size), bool)
     rows, cols = np.mgrid[:size, :size]
     cells = np.where((rows > 20) & (rows < 108) & (np.abs(cols - 64) <= 3), 0, -1)
-    params = profiles.ExtractionParams(sigmas_at_1024=(16.0, 32.0), max_length_at_1024=400)
+    params = profiles.ExtractionParams(sigmas_at_1024=(16.0, 32.0), max_length_at_1024=400, noise_floor_factor=0.0,
+                                       strength_power=0.0)
     stats = profiles.patch_statistics(normals, mask, cells, ["flat"], "t", "x", params)
 
     n1 = normals[0].astype(np.float64)
@@ -312,10 +341,13 @@ def test_polar_image_is_the_polar_profile_on_a_cartesian_grid():
     s, cell = 3, int(np.nonzero(~stats.masked_cells)[0][0])
     coords, image = profiles.polar_image(stats, s, cell, n=41)
     assert image.shape == (41, 41) and coords[0] == -stats.extent[s] and coords[-1] == stats.extent[s]
-    angles, radii, values = profiles.polar_profile(stats, s, cell, n_angles=8)
+    filled = profiles.filled_profiles(stats.theta, stats.lines)
+    extent = float(stats.extent[s])
     centre = 20
     for j in range(21, 41):
-        r = coords[j]
-        want = np.interp(r, radii, values[0])
+        r = float(coords[j])
+        want = profiles.profile_value(filled, s, cell, 1.0, 0.0, r, extent, True)
         assert image[centre, j] == pytest.approx(want, abs=1e-6), "the +x ray is bin 0"
-        assert image[j, centre] == pytest.approx(np.interp(r, radii, values[2]), abs=1e-6), "up is bin 2 (y up)"
+        up = profiles.profile_value(filled, s, cell, 0.0, 1.0, r, extent, True)
+        assert image[j, centre] == pytest.approx(up, abs=1e-6), "up is bin 2 (y up)"
+        assert up != pytest.approx(want, abs=1e-6)

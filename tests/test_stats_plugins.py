@@ -31,7 +31,7 @@ import numpy as np
 from stats_library.errors import EntryExistsError, EntryNotFoundError, StoreError
 from stats_library.statistics import WrinkleStatistics
 
-ARRAYS = ("theta", "lines", "extent", "sigmas_px")
+ARRAYS = ("theta", "lines", "extent", "sigmas_px", "noise_floor")
 
 
 class MemStore:

@@ -47,28 +47,28 @@ def demo_furrows() -> list[Furrow]:
     furrows: list[Furrow] = []
     for i, v in enumerate((0.785, 0.815, 0.845, 0.875)):
         wave = tuple((u, v + 0.006 * np.sin(9.0 * u + i)) for u in np.linspace(0.33, 0.67, 14))
-        furrows.append(Furrow(wave, depth=1.2 - 0.15 * i, width=3.0 + 0.5 * i))
+        furrows.append(Furrow(wave, depth=2.4 - 0.3 * i, width=3.5 + 0.5 * i))
     for du in (0.018, -0.018):
-        furrows.append(Furrow(((0.5 + du, 0.725), (0.5 + 0.8 * du, 0.765)), depth=1.0, width=2.5))
+        furrows.append(Furrow(((0.5 + du, 0.725), (0.5 + 0.8 * du, 0.765)), depth=2.2, width=3.0))
     for side in (1, -1):
         corner = (0.5 + side * 0.108, 0.702)
         crow = []
         for ang in (-0.45, -0.15, 0.15, 0.45):
             d = np.array([side * np.cos(ang), np.sin(ang)])
-            crow.append(Furrow((tuple(corner + 0.012 * d), tuple(corner + 0.055 * d)), depth=0.6, width=2.0))
+            crow.append(Furrow((tuple(corner + 0.012 * d), tuple(corner + 0.055 * d)), depth=1.3, width=2.5))
         under = _arc(0.5 + side * 0.073, 0.70, 0.045, 0.03, -2.6, -0.55)
         naso = ((0.5 + side * 0.045, 0.60), (0.5 + side * 0.068, 0.57), (0.5 + side * 0.075, 0.53),
                 (0.5 + side * 0.07, 0.49))
         marionette = ((0.5 + side * 0.06, 0.515), (0.5 + side * 0.065, 0.47), (0.5 + side * 0.06, 0.43))
         for f in crow:
             furrows.append(f)
-        furrows.append(Furrow(under, depth=0.7, width=3.5))
-        furrows.append(Furrow(naso, depth=2.0, width=7.0))
-        furrows.append(Furrow(marionette, depth=1.0, width=4.0))
-    furrows.append(Furrow(_arc(0.5, 0.49, 0.04, 0.012, -2.6, -0.54), depth=1.0, width=4.0))
+        furrows.append(Furrow(under, depth=1.2, width=4.0))
+        furrows.append(Furrow(naso, depth=5.0, width=14.0))
+        furrows.append(Furrow(marionette, depth=2.5, width=7.0))
+    furrows.append(Furrow(_arc(0.5, 0.49, 0.04, 0.012, -2.6, -0.54), depth=2.0, width=6.0))
     for v in (0.37, 0.35):
         furrows.append(Furrow(tuple((u, v + 0.01 * np.cos(8 * u)) for u in np.linspace(0.36, 0.64, 10)),
-                              depth=0.9, width=5.0))
+                              depth=1.8, width=7.0))
     return furrows
 
 
@@ -203,13 +203,6 @@ def demo_stroke_set():
     return StrokeSet(strokes)
 
 
-def suggested_gain(stats, target_peak: float = 0.15) -> float:
-    """Gain at which a mid-pressure stroke tilts the normals by about `target_peak` radians:
-    real examples' profiles peak at a few milliradians (SPEC §11), too faint to see at gain 1."""
-    peak = float(np.median(stats.theta[1:5].max(axis=(2, 3))[stats.lines[1:5].sum(axis=2) > 0]))
-    return float(np.clip(target_peak / max(peak, 1e-6), 1.0, 200.0))
-
-
 def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
     """The whole pipeline on the built-in demo, headless (SPEC §12 `wrinkles demo`).
 
@@ -256,8 +249,7 @@ def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
     save_stroke_set(sketch, out_dir / "demo.strokes.json")
 
     say(0.5, "synthesis and exports")
-    gain = suggested_gain(stats)
-    report = apply_strokes(face, stats, sketch, out_dir, gain=gain,
+    report = apply_strokes(face, stats, sketch, out_dir, gain=1.0,
                            inputs={"face": "built-in demo head", "strokes": "demo.strokes.json",
                                    "statistics": f"h5:{out_dir / 'library.h5'}#{DEMO_ENTRY}"})
     from app.engine.imagefiles import read_image

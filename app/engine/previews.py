@@ -78,3 +78,77 @@ def scale_inspection(normals: np.ndarray, mask: np.ndarray, sigmas: np.ndarray, 
             centre, boundary = centerlines_and_boundaries(theta, v, mask, max_len)
             return centerline_view(theta, centre, boundary, mask)
     raise AssertionError("unreachable")
+
+
+def _bilinear_map(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """`image (N, N, ...)` sampled bilinearly at UV points `(K, 2)` (clamped to the map)."""
+    from app.engine import conventions as cv
+
+    size = image.shape[0]
+    row, col = cv.uv_to_pixel(uv[:, 0], uv[:, 1], size)
+    row = np.clip(row, 0.0, size - 1.0)
+    col = np.clip(col, 0.0, size - 1.0)
+    r0 = np.minimum(row.astype(np.int64), size - 2)
+    c0 = np.minimum(col.astype(np.int64), size - 2)
+    fr = (row - r0).reshape(-1, *([1] * (image.ndim - 2)))
+    fc = (col - c0).reshape(-1, *([1] * (image.ndim - 2)))
+    top = image[r0, c0] * (1 - fc) + image[r0, c0 + 1] * fc
+    bottom = image[r0 + 1, c0] * (1 - fc) + image[r0 + 1, c0 + 1] * fc
+    return top * (1 - fr) + bottom * fr
+
+
+def render_face(maps, normals: np.ndarray, size: int = 768, zoom: float = 1.0, pan: tuple[float, float] = (0.0, 0.0),
+                light: tuple[float, float, float] = (-0.25, 0.85, 0.45), albedo: float = 0.82,
+                target: np.ndarray | None = None) -> np.ndarray:
+    """The mesh of face maps rendered headless with a tangent-space normal map (uint8 RGB).
+
+    Orthographic, looking at the face (`facemaps.face_view`) with the eyes-to-chin direction
+    down; `zoom` > 1 magnifies, `pan` moves the view centre by fractions of the face height
+    (right, up), or `target` (a point on the mesh) is put in the middle. `light` is a
+    direction in the view's frame (x right, y up, z towards the viewer): the default comes from
+    above at a grazing angle, where wrinkles read. Texels the maps do not hold are shaded with
+    the mesh's own normals.
+    """
+    from app.engine import facemaps
+
+    mesh = maps.mesh
+    centre, forward, height, _ = facemaps.face_view(maps)
+    up = np.array([0.0, 1.0, 0.0])
+    if maps.landmarks_uv is not None and maps.positions is not None:
+        from app.engine import template as tpl
+
+        points = facemaps.surface_points(maps, np.stack([maps.landmarks_uv[n] for n in tpl.LANDMARK_NAMES]))
+        marks = dict(zip(tpl.LANDMARK_NAMES, points))
+        eyes = 0.25 * (marks["eye_outer_L"] + marks["eye_inner_L"] + marks["eye_inner_R"] + marks["eye_outer_R"])
+        if not np.isnan(eyes).any():
+            up = eyes - marks["chin"]
+    up = up - forward * np.dot(up, forward)
+    up /= np.linalg.norm(up)
+    right = np.cross(up, forward)
+    half = 0.5 * height / zoom
+    origin = centre + (pan[0] * right + pan[1] * up) * height
+    if target is not None:
+        offset = np.asarray(target, dtype=np.float64) - centre
+        origin = centre + np.dot(offset, right) * right + np.dot(offset, up) * up
+    rel = mesh.vertices - origin
+    screen = np.column_stack([0.5 + (rel @ right) / (2 * half), 0.5 + (rel @ up) / (2 * half)])
+    attributes = np.column_stack([mesh.uv, mesh.vertex_normals])
+    values, covered = facemaps.rasterize(screen, mesh.faces, attributes, size, depth=rel @ forward)
+    uv = values[covered][:, :2].astype(np.float64)
+    own = values[covered][:, 2:5].astype(np.float64)
+    inside = np.all((uv >= 0.0) & (uv <= 1.0), axis=1)
+    held = np.zeros(len(uv), dtype=bool)
+    held[inside] = _bilinear_map(maps.mask.astype(np.float64), uv[inside]) > 0.999
+    world = own.copy()
+    if held.any():
+        frame = _bilinear_map(maps.frame.astype(np.float64), uv[held])
+        tangent = _bilinear_map(np.asarray(normals, dtype=np.float64), uv[held])
+        world[held] = np.einsum("ki,kij->kj", tangent, frame)
+    world /= np.maximum(np.linalg.norm(world, axis=1, keepdims=True), 1e-12)
+    lit = np.asarray(light, dtype=np.float64)
+    lit = lit[0] * right + lit[1] * up + lit[2] * forward
+    lit /= np.linalg.norm(lit)
+    shade = albedo * (0.12 + 0.88 * np.clip(world @ lit, 0.0, 1.0))
+    image = np.full((size, size), 0.16)
+    image[covered] = shade
+    return np.repeat((np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)[..., None], 3, axis=2)

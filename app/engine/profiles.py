@@ -10,6 +10,7 @@ blended over the extended dual graph of the template (Fig. 9 right) by the calle
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Callable
 
@@ -230,19 +231,22 @@ _N_CHUNKS = 16
 
 
 @numba.njit(cache=True, parallel=True)
-def _accumulate_kernel(theta, w, order, offsets, cells, n_cells, max_len):
-    """Sample each distinct line (x0, x1) once and add it, weighted by its pixel count."""
+def _accumulate_kernel(theta, w, order, offsets, cells, n_cells, max_len, floor, power):
+    """Sample each distinct line (x0, x1) once and add it with its weight (see `trace_cross_sections`)."""
     n = theta.shape[0]
     sums = np.zeros((_N_CHUNKS, n_cells, 8, max_len + 1), dtype=np.float64)
+    weights = np.zeros((_N_CHUNKS, n_cells, 8), dtype=np.float64)
     counts = np.zeros((_N_CHUNKS, n_cells, 8), dtype=np.int64)
     per_chunk = (n + _N_CHUNKS - 1) // _N_CHUNKS
     for chunk in numba.prange(_N_CHUNKS):
+        samples = np.empty(max_len + 1, dtype=np.float64)
         for x0 in range(chunk * per_chunk, min(n, (chunk + 1) * per_chunk)):
             a, b = offsets[x0], offsets[x0 + 1]
             if a == b:
                 continue
             ends = np.sort(order[a:b])
             cell = cells[x0]
+            f2 = np.float64(floor[cell]) ** 2
             r0 = x0 // w
             c0 = x0 - r0 * w
             i = 0
@@ -263,17 +267,30 @@ def _accumulate_kernel(theta, w, order, offsets, cells, n_cells, max_len):
                 dx /= length
                 dy /= length
                 k = _neighbour_bin(dx, dy)
-                for t in range(int(np.floor(length)) + 1):
-                    sums[chunk, cell, k, t] += multiplicity * _bilinear(theta, w, r0 - t * dy, c0 + t * dx)
+                n_t = int(np.floor(length)) + 1
+                peak = 0.0
+                for t in range(n_t):
+                    value = _bilinear(theta, w, r0 - t * dy, c0 + t * dx)
+                    if f2 > 0.0:
+                        value = np.sqrt(max(value * value - f2, 0.0))
+                    samples[t] = value
+                    peak = max(peak, value)
+                weight = multiplicity * peak ** power if power != 0.0 else np.float64(multiplicity)
+                if weight <= 0.0:
+                    continue
+                for t in range(n_t):
+                    sums[chunk, cell, k, t] += weight * samples[t]
+                weights[chunk, cell, k] += weight
                 counts[chunk, cell, k] += multiplicity
-    return sums.sum(axis=0), counts.sum(axis=0)
+    return sums.sum(axis=0), weights.sum(axis=0), counts.sum(axis=0)
 
 
 def trace_cross_sections(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, centre: np.ndarray,
                          boundary: np.ndarray, cells: np.ndarray, n_cells: int, max_len: int,
-                         eps: float = cv.EPSILON, steps: tuple[np.ndarray, np.ndarray] | None = None
-                         ) -> tuple[np.ndarray, np.ndarray]:
-    """§4.3–4.4 for one scale: `(sum (cells, 8, R+1), lines (cells, 8))` of traced profiles.
+                         eps: float = cv.EPSILON, steps: tuple[np.ndarray, np.ndarray] | None = None,
+                         floor: np.ndarray | None = None, power: float = 0.0
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """§4.3–4.4 for one scale: `(sums (cells, 8, R+1), weights (cells, 8), lines (cells, 8))`.
 
     From every pixel with Θ > ε, the first center-line pixel `x0` along v and the first
     boundary pixel `x1` along −v are found (walks of at most `max_len` steps, the pixel
@@ -281,6 +298,12 @@ def trace_cross_sections(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, cen
     `x0 + t·d`, `t = 0…⌊|x1−x0|⌋`, `d` is snapped to its direction bin and the samples are
     added to the cell of `x0` (`cells[x0] < 0`: no cell, the line is dropped). Past its own
     end a line adds zero. Pixels sharing a line are counted, and the line sampled once.
+
+    Robust estimation (see `ExtractionParams`): with a `floor (cells,)` each sample is
+    reduced in quadrature, `√max(θ² − floor², 0)`, and each line is weighted by its pixel
+    count times its reduced peak to the `power`; lines that never rise above the floor carry
+    no weight and are not counted in `lines`. `floor=None, power=0` is the plain mean of Eq. 2
+    (`weights == lines`).
     """
     h, w = theta.shape
     flat_mask = np.ascontiguousarray(mask, dtype=np.bool_).ravel()
@@ -291,16 +314,69 @@ def trace_cross_sections(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, cen
     flat_cells = np.ascontiguousarray(cells, dtype=np.int32).ravel()
     order, offsets = _group_lines(flat_theta, flat_mask, to_centre, centre_dist, to_boundary, boundary_dist,
                                   flat_cells, int(max_len), float(eps))
-    return _accumulate_kernel(flat_theta, w, order, offsets, flat_cells, int(n_cells), int(max_len))
+    floor = np.zeros(max(int(n_cells), 1), dtype=np.float64) if floor is None else np.asarray(floor, np.float64)
+    return _accumulate_kernel(flat_theta, w, order, offsets, flat_cells, int(n_cells), int(max_len),
+                              np.ascontiguousarray(floor), float(power))
+
+
+class CellGroups:
+    """The pixels of each template cell, sorted once, for per-cell order statistics."""
+
+    def __init__(self, cells: np.ndarray, mask: np.ndarray, n_cells: int) -> None:
+        flat = np.where(np.ravel(mask), np.ravel(cells), -1)
+        self.order = np.argsort(flat, kind="stable")
+        self.bounds = np.searchsorted(flat[self.order], np.arange(n_cells + 1))
+        self.n_cells = n_cells
+
+    def quantiles(self, values: np.ndarray, q: float) -> np.ndarray:
+        """The `q`-quantile of `values` over each cell's pixels (0 for a cell without pixels)."""
+        ordered = np.ravel(values)[self.order]
+        out = np.zeros(self.n_cells, dtype=np.float32)
+        for c in range(self.n_cells):
+            lo, hi = self.bounds[c], self.bounds[c + 1]
+            if hi > lo:
+                out[c] = np.quantile(ordered[lo:hi], q)
+        return out
+
+
+NOISE_QUANTILE = 0.25
+"""Θ_s quantile a cell's noise floor is read from: the median would be a wrinkle's level once
+wrinkles cover half a cell, the lower quartile only beyond three quarters."""
+
+RAYLEIGH_RMS_PER_Q25 = float(np.sqrt(2.0) / np.sqrt(2.0 * np.log(4.0 / 3.0)))
+"""RMS / lower quartile of a Rayleigh variable: the length of a 2D Gaussian noise vector."""
+
+
+def noise_floors(theta: np.ndarray, groups: CellGroups) -> np.ndarray:
+    """Per cell, the RMS level of Θ_s that noise alone would give.
+
+    Pores and sensor noise make `Δn_s` a roughly Gaussian 2D vector, so Θ_s is Rayleigh
+    distributed; its RMS is read from the lower quartile (wrinkles over a quarter of a cell
+    raise it by about a fifth).
+    """
+    return groups.quantiles(theta, NOISE_QUANTILE) * np.float32(RAYLEIGH_RMS_PER_Q25)
 
 
 @dataclasses.dataclass(frozen=True)
 class ExtractionParams:
-    """Parameters of §4 (defaults from paper §6.1), lengths in pixels at N = 1024."""
+    """Parameters of §4 (defaults from paper §6.1), lengths in pixels at N = 1024.
+
+    `noise_floor_factor` and `strength_power` make the patch profiles statistics of wrinkles
+    rather than of skin texture and sensor noise: per scale and cell the noise floor is the RMS
+    of Θ_s that noise alone gives (`noise_floors`), each traced sample is reduced in quadrature
+    by `noise_floor_factor` × that floor (noise adds to an angle magnitude in quadrature) and
+    each line is weighted by its reduced peak to the `strength_power`, so the few strong lines
+    of real wrinkles outweigh the many weak ones of pores. `0, 0` gives the paper's plain mean
+    (Eq. 2). The defaults were chosen by measurement (README, "Statistics of wrinkles"): they
+    keep mid-scale profiles within 10 % when pores of a tenth of the furrow depth are added,
+    while a full reduction (factor 1) trims the profiles' tails and reconstructs furrows less well.
+    """
 
     sigmas_at_1024: tuple[float, ...] = cv.SIGMAS_AT_1024
     epsilon: float = cv.EPSILON
     max_length_at_1024: float = cv.MAX_LENGTH_AT_1024
+    noise_floor_factor: float = 0.75
+    strength_power: float = 3.0
 
     def sigmas_px(self, size: int) -> np.ndarray:
         return cv.sigmas_px(size, self.sigmas_at_1024)
@@ -310,7 +386,8 @@ class ExtractionParams:
 
     def to_dict(self) -> dict:
         return {"sigmas_at_1024": list(self.sigmas_at_1024), "epsilon": self.epsilon,
-                "max_length_at_1024": self.max_length_at_1024}
+                "max_length_at_1024": self.max_length_at_1024, "noise_floor_factor": self.noise_floor_factor,
+                "strength_power": self.strength_power}
 
 
 def patch_statistics(normals: np.ndarray, mask: np.ndarray, cells: np.ndarray, cell_regions: list[str],
@@ -320,6 +397,8 @@ def patch_statistics(normals: np.ndarray, mask: np.ndarray, cells: np.ndarray, c
     """§4 end to end on a tangent-space normal map: the patch statistics of an example face.
 
     `cells[i, j]` is the template cell of each pixel (−1 outside or masked: no statistics).
+    Profiles are the weighted means of `trace_cross_sections` with the noise floor and
+    strength weighting of `params`; `lines` counts the lines that carry weight.
     """
     size = normals.shape[0]
     sigmas = params.sigmas_px(size)
@@ -328,19 +407,24 @@ def patch_statistics(normals: np.ndarray, mask: np.ndarray, cells: np.ndarray, c
     m = len(sigmas)
     theta = np.zeros((m, n_cells, 8, max_len + 1), dtype=np.float32)
     lines = np.zeros((m, n_cells, 8), dtype=np.int32)
+    noise_floor = np.zeros((m, n_cells), dtype=np.float32)
+    groups = CellGroups(cells, mask, n_cells)
     if progress:
         progress(0.0, "smoothing normals")
     for s, (v, th) in enumerate(iter_detail_maps(normals, mask, sigmas)):
         if progress:
             progress((s + 0.3) / m, f"scale {s + 1}/{m}: center-lines and boundaries")
+        noise_floor[s] = noise_floors(th, groups)
         steps = (walk_steps(v, mask, 1.0), walk_steps(v, mask, -1.0))
         centre, boundary = centerlines_and_boundaries(th, v, mask, max_len, params.epsilon, steps)
         if progress:
             progress((s + 0.6) / m, f"scale {s + 1}/{m}: tracing cross-sections")
-        sums, counts = trace_cross_sections(th, v, mask, centre, boundary, cells, n_cells, max_len,
-                                            params.epsilon, steps)
+        sums, weights, counts = trace_cross_sections(th, v, mask, centre, boundary, cells, n_cells, max_len,
+                                                     params.epsilon, steps,
+                                                     params.noise_floor_factor * noise_floor[s],
+                                                     params.strength_power)
         with np.errstate(invalid="ignore", divide="ignore"):
-            theta[s] = np.where(counts[..., None] > 0, sums / np.maximum(counts[..., None], 1), 0.0)
+            theta[s] = np.where(weights[..., None] > 0, sums / np.where(weights > 0, weights, 1.0)[..., None], 0.0)
         lines[s] = counts
     if progress:
         progress(1.0, "done")
@@ -350,7 +434,7 @@ def patch_statistics(normals: np.ndarray, mask: np.ndarray, cells: np.ndarray, c
         theta=theta, lines=lines, extent=profile_extent(theta), sigmas_px=sigmas, resolution=size,
         template_id=template_id, template_sha256=template_sha256, cell_regions=cell_regions,
         params=all_params, source=source or {}, description=description,
-        provenance={"op": "extract", "source": (source or {}).get("file", "")},
+        provenance={"op": "extract", "source": (source or {}).get("file", "")}, noise_floor=noise_floor,
     )
 
 
@@ -403,35 +487,84 @@ def _polar_coordinates(dx, dy, r):
 
 
 @numba.njit(cache=True, inline="always")
-def _cell_value(profiles, s, cell, k0, k1, fa, i0, fr):
-    v0 = profiles[s, cell, k0, i0] * (1.0 - fr) + profiles[s, cell, k0, i0 + 1] * fr
-    v1 = profiles[s, cell, k1, i0] * (1.0 - fr) + profiles[s, cell, k1, i0 + 1] * fr
-    return v0 * (1.0 - fa) + v1 * fa
+def _radial_weights(i0, fr, n_samples, cubic):
+    """Weights of the samples i0 − 1 … i0 + 2 of a profile read at r = i0 + fr: linear, or
+    Catmull-Rom (C¹) continued oddly through r = 0 (θ(−1) = −θ(1), so the signed tilt is
+    smooth across a centre-line) and by zeros past the last sample."""
+    if not cubic:
+        return 0.0, 1.0 - fr, fr, 0.0
+    f2 = fr * fr
+    f3 = f2 * fr
+    w0 = 0.5 * (-fr + 2.0 * f2 - f3)
+    w1 = 0.5 * (2.0 - 5.0 * f2 + 3.0 * f3)
+    w2 = 0.5 * (fr + 4.0 * f2 - 3.0 * f3)
+    w3 = 0.5 * (f3 - f2)
+    if i0 == 0:
+        w2 -= w0
+        w0 = 0.0
+    if i0 + 2 >= n_samples:
+        w3 = 0.0
+    return w0, w1, w2, w3
+
+
+@numba.njit(cache=True, inline="always")
+def _bin_value(profiles, s, cell, k, i0, w0, w1, w2, w3):
+    """One bin's profile from the radial weights; never negative."""
+    value = w1 * profiles[s, cell, k, i0] + w2 * profiles[s, cell, k, i0 + 1]
+    if w0 != 0.0:
+        value += w0 * profiles[s, cell, k, i0 - 1]
+    if w3 != 0.0:
+        value += w3 * profiles[s, cell, k, i0 + 2]
+    return max(value, 0.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_value(profiles, s, cell, k0, k1, fa, i0, w0, w1, w2, w3):
+    return ((1.0 - fa) * _bin_value(profiles, s, cell, k0, i0, w0, w1, w2, w3)
+            + fa * _bin_value(profiles, s, cell, k1, i0, w0, w1, w2, w3))
 
 
 @numba.njit(cache=True)
-def profile_value(profiles, s, cell, dx, dy, r, extent):
-    """θ^P_s(d, r) of one cell: polar interpolation between direction bins, linear in r."""
+def profile_value(profiles, s, cell, dx, dy, r, extent, cubic=False):
+    """θ^P_s(d, r) of one cell: polar interpolation between direction bins, linear (or with
+    `cubic`, C¹ Catmull-Rom) in r."""
     if r < 0.0 or r > extent or r >= profiles.shape[3] - 1:
         return 0.0
     k0, k1, fa, i0, fr = _polar_coordinates(dx, dy, r)
-    return _cell_value(profiles, s, cell, k0, k1, fa, i0, fr)
+    w0, w1, w2, w3 = _radial_weights(i0, fr, profiles.shape[3], cubic)
+    return _cell_value(profiles, s, cell, k0, k1, fa, i0, w0, w1, w2, w3)
 
 
-@numba.njit(cache=True)
-def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, extent):
+@numba.njit(cache=True, inline="always")
+def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, extent, cubic=False):
     """θ^{P(y)}_s(d, r): the cells' lookups blended by dual-graph weights, invalid cells dropped."""
     if r < 0.0 or r > extent or r >= profiles.shape[3] - 1:
         return 0.0
-    k0, k1, fa, i0, fr = _polar_coordinates(dx, dy, r)
+    a = math.atan2(dy, dx) * (4.0 / math.pi)
+    if a < 0.0:
+        a += 8.0
+    floor_a = math.floor(a)
+    k0 = int(floor_a) & 7
+    k1 = (k0 + 1) & 7
+    fa = a - floor_a
+    i0 = int(r)
+    w0, w1, w2, w3 = _radial_weights(i0, r - i0, profiles.shape[3], cubic)
     total = 0.0
     norm = 0.0
     for j in range(cell_ids.shape[0]):
-        c = cell_ids[j]
+        cell = cell_ids[j]
         wj = weights[j]
-        if c < 0 or wj <= 0.0 or not valid[s, c]:
+        if cell < 0 or wj <= 0.0 or not valid[s, cell]:
             continue
-        total += wj * _cell_value(profiles, s, c, k0, k1, fa, i0, fr)
+        v0 = w1 * profiles[s, cell, k0, i0] + w2 * profiles[s, cell, k0, i0 + 1]
+        v1 = w1 * profiles[s, cell, k1, i0] + w2 * profiles[s, cell, k1, i0 + 1]
+        if w0 != 0.0:
+            v0 += w0 * profiles[s, cell, k0, i0 - 1]
+            v1 += w0 * profiles[s, cell, k1, i0 - 1]
+        if w3 != 0.0:
+            v0 += w3 * profiles[s, cell, k0, i0 + 2]
+            v1 += w3 * profiles[s, cell, k1, i0 + 2]
+        total += wj * ((1.0 - fa) * max(v0, 0.0) + fa * max(v1, 0.0))
         norm += wj
     if norm <= 0.0:
         return 0.0
@@ -441,7 +574,7 @@ def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, exte
 @numba.njit(cache=True)
 def _sample_kernel(profiles, dx, dy, r, extent, out):
     for i in range(out.shape[0]):
-        out[i] = profile_value(profiles, 0, 0, dx[i], dy[i], r[i], extent)
+        out[i] = profile_value(profiles, 0, 0, dx[i], dy[i], r[i], extent, True)
 
 
 def _sample_cell(stats, s: int, cell: int, dx: np.ndarray, dy: np.ndarray, r: np.ndarray) -> np.ndarray:

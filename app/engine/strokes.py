@@ -105,18 +105,25 @@ def move_curve_point(points: tuple[tuple[float, float], ...], index: int, x: flo
 
 def scale_weights(pressure: np.ndarray, n_scales: int, curve: PressureCurve = IDENTITY_CURVE,
                   mode: str = "sum") -> np.ndarray:
-    """`μ_s` per point and scale, `(K, m)`: soft `max(0, 1 − |c − s|)`, or paper §5.1's integer scale."""
+    """`μ_s` per point and scale, `(K, m)`: soft `1 − smoothstep(|c − s|)` (a C¹ partition of
+    unity, so a pressure passing through a scale leaves no kink across the wrinkle), or paper
+    §5.1's integer scale."""
     c = continuous_scale(pressure, n_scales, curve)
     s = np.arange(1, n_scales + 1, dtype=np.float64)
     if mode == "paper":
         hard = np.clip(np.floor(c + 0.5), 1, n_scales)
         return (hard[:, None] == s[None, :]).astype(np.float64)
-    return np.maximum(0.0, 1.0 - np.abs(c[:, None] - s[None, :]))
+    d = np.minimum(np.abs(c[:, None] - s[None, :]), 1.0)
+    return 1.0 - d * d * (3.0 - 2.0 * d)
 
 
 # --------------------------------------------------------------------------------------
 # Strokes and stroke sets
 # --------------------------------------------------------------------------------------
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def new_stroke_id() -> str:
@@ -153,6 +160,13 @@ class Stroke:
     def visible(self) -> bool:
         return bool(self.brush.get("visible", True))
 
+    @property
+    def taper(self) -> tuple[float, float]:
+        """Brush taper: fade-in and fade-out lengths at the start and end, in UV units (fractions
+        of the map side), on top of the fade every wrinkle has at its ends."""
+        value = self.brush.get("taper", (0.0, 0.0))
+        return float(value[0]), float(value[1])
+
     def copy(self, **changes: Any) -> "Stroke":
         fields = dict(points=self.points.copy(), id=self.id,
                       tilt=None if self.tilt is None else self.tilt.copy(),
@@ -178,8 +192,12 @@ class Stroke:
             if arr is not None and not np.all(np.isfinite(arr)):
                 raise StrokeError(f"{where} '{self.id}' has non-finite {name} values")
         gain = self.brush.get("gain", 1.0)
-        if not isinstance(gain, (int, float)) or isinstance(gain, bool) or not math.isfinite(gain) or gain < 0:
+        if not _is_number(gain) or gain < 0:
             raise StrokeError(f"{where} '{self.id}': brush gain must be a number ≥ 0")
+        taper = self.brush.get("taper", (0.0, 0.0))
+        if (not isinstance(taper, (list, tuple)) or len(taper) != 2 or not all(_is_number(t) for t in taper)
+                or min(taper) < 0 or max(taper) > 1):
+            raise StrokeError(f"{where} '{self.id}': brush taper must be [start, end] lengths in [0, 1] (UV units)")
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = dict(self.extra)

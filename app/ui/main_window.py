@@ -145,7 +145,8 @@ class MainWindow(QMainWindow):
         self._map_sized = False
         self._map_opened_for_face = False
         self.panel.apply_brush_settings({k: self.settings.value(f"brush/{k}") for k in
-                                         ("mouse_pressure", "smoothing", "spacing_px", "mirror")
+                                         ("mouse_pressure", "smoothing", "spacing_px", "mirror",
+                                          "taper_start_px", "taper_end_px")
                                          if self.settings.value(f"brush/{k}") is not None})
         self.panel.brush_changed.connect(self._save_brush_settings)
         self.panel.brush_changed.connect(lambda: setattr(self.map_pen, "mouse_pressure", self.pen.mouse_pressure))

@@ -36,15 +36,11 @@ class Session(QObject):
     def __init__(self, assets: Assets, gain: float | None = None, curve: st.PressureCurve | None = None,
                  parent: QObject | None = None) -> None:
         super().__init__(parent)
-        from app.engine.demo import suggested_gain
-
         self.assets = assets
         self.face = assets.face
         self.placement = assets.face.placement
-        self.default_gain = suggested_gain(assets.stats)
         self.synth = Synthesizer(self.face.normals, self.face.mask, assets.stats, self.placement,
-                                 gain=self.default_gain if gain is None else gain,
-                                 curve=curve or st.IDENTITY_CURVE)
+                                 gain=1.0 if gain is None else gain, curve=curve or st.IDENTITY_CURVE)
         self.strokes: list[st.Stroke] = []
         self.stats_uri: str | None = assets.stats_ref  # None while drawing with an unsaved mix preview
         self.undo = QUndoStack(self)
@@ -52,6 +48,7 @@ class Session(QObject):
         self.smoothing = 0.5
         self.spacing_px = 1.0
         self.mirror = False
+        self.taper = (0.0, 0.0)  # brush taper of new strokes, UV units
         self.preview_times: deque[float] = deque(maxlen=1000)
         self.live: st.Stroke | None = None  # the in-progress stroke as last synthesized
         self._builder: st.StrokeBuilder | None = None
@@ -88,7 +85,8 @@ class Session(QObject):
         self.end_stroke()
         self._builder = st.StrokeBuilder(self.size, self.spacing_px, self.smoothing, BREAK_PX)
         self._live_id = st.new_stroke_id()
-        self._brush = {"gain": 1.0, "mirror": self.mirror, **(brush or {})}
+        taper = {"taper": [float(t) for t in self.taper]} if any(self.taper) else {}
+        self._brush = {"gain": 1.0, "mirror": self.mirror, **taper, **(brush or {})}
 
     def extend_stroke(self, u: float, v: float, pressure: float, tilt: tuple[float, float] = (0.0, 0.0),
                       t: float = 0.0) -> None:
@@ -114,7 +112,7 @@ class Session(QObject):
         numba.set_num_threads(1)  # a tail update is small; two threads fight the GL renderer for 2 cores
         self.live = self._builder.stroke(self._live_id, self._brush)
         try:
-            change = self.synth.replace(self.live)
+            change = self.synth.replace(self.live, open_end=True)
         finally:
             numba.set_num_threads(threads)
         self.preview_times.append(time.perf_counter() - start)

@@ -22,7 +22,9 @@ from PySide6.QtWidgets import (
 from app.engine.strokes import IDENTITY_CURVE, PressureCurve
 from app.ui.curve_editor import CurveEditor
 
-GAIN_STEPS = 300  # the global gain slider runs from 0 to 3 × the suggested gain
+GAIN_STEPS = 400
+GAIN_MAX = 4.0
+"""The global gain slider runs from 0 to GAIN_MAX (1: the example's own strength)."""
 
 
 def _slider(maximum: int, value: int) -> QSlider:
@@ -57,12 +59,23 @@ class StrokesPanel(QWidget):
         self.spacing.setValue(1.0)
         self.spacing.setToolTip("Smallest distance between stroke points, in texels of the map")
         self.mirror = QCheckBox("Mirror about the face's midline")
+        self.taper_start, self.taper_end = QDoubleSpinBox(), QDoubleSpinBox()
+        taper = QHBoxLayout()
+        for box, where in ((self.taper_start, "start"), (self.taper_end, "end")):
+            box.setRange(0.0, 300.0)
+            box.setSingleStep(5.0)
+            box.setSuffix(" px")
+            box.setPrefix(f"{where} ")
+            box.setToolTip(f"Extra fade-in/out at the {where} of each new stroke, in pixels of a 1024 map "
+                           "(every wrinkle already fades over a length tied to its scale)")
+            taper.addWidget(box)
         self.curve = CurveEditor()
         self.curve_reset = QPushButton("Linear")
         self.curve_reset.setToolTip("Reset the pressure curve to linear")
         form.addRow("Mouse thickness", self.thickness)
         form.addRow("Smoothing", self.smoothing)
         form.addRow("Spacing", self.spacing)
+        form.addRow("Taper", taper)
         form.addRow(self.mirror)
         form.addRow("Pressure curve", self.curve_reset)
         form.addRow(self.curve)
@@ -85,7 +98,7 @@ class StrokesPanel(QWidget):
         row.addWidget(self.delete_button)
         box.addLayout(row)
         global_row = QHBoxLayout()
-        self.gain = _slider(GAIN_STEPS, GAIN_STEPS // 3)
+        self.gain = _slider(GAIN_STEPS, round(GAIN_STEPS / GAIN_MAX))
         self.gain_label = QLabel()
         global_row.addWidget(QLabel("Global gain"))
         global_row.addWidget(self.gain, 1)
@@ -97,6 +110,8 @@ class StrokesPanel(QWidget):
         self.smoothing.valueChanged.connect(self._brush_moved)
         self.spacing.valueChanged.connect(self._brush_moved)
         self.mirror.toggled.connect(self._brush_moved)
+        self.taper_start.valueChanged.connect(self._brush_moved)
+        self.taper_end.valueChanged.connect(self._brush_moved)
         self.list.itemChanged.connect(self._visibility_toggled)
         self.list.itemSelectionChanged.connect(self._selection_changed)
         self.delete_button.clicked.connect(self.delete_selected)
@@ -117,7 +132,8 @@ class StrokesPanel(QWidget):
 
     def brush_settings(self) -> dict:
         return {"mouse_pressure": self.thickness.value() / 100.0, "smoothing": self.smoothing.value() / 100.0,
-                "spacing_px": self.spacing.value(), "mirror": self.mirror.isChecked()}
+                "spacing_px": self.spacing.value(), "mirror": self.mirror.isChecked(),
+                "taper_start_px": self.taper_start.value(), "taper_end_px": self.taper_end.value()}
 
     def apply_brush_settings(self, values: dict) -> None:
         """Set the brush controls from saved settings (unknown or missing keys are left alone)."""
@@ -129,6 +145,9 @@ class StrokesPanel(QWidget):
             self.spacing.setValue(float(values["spacing_px"]))
         if "mirror" in values:
             self.mirror.setChecked(str(values["mirror"]).lower() in {"1", "true"})
+        for key, box in (("taper_start_px", self.taper_start), ("taper_end_px", self.taper_end)):
+            if key in values:
+                box.setValue(float(values[key]))
 
     def _brush_moved(self, *_args) -> None:
         values = self.brush_settings()
@@ -137,6 +156,7 @@ class StrokesPanel(QWidget):
             self.session.smoothing = min(values["smoothing"], 0.95)
             self.session.spacing_px = values["spacing_px"]
             self.session.mirror = values["mirror"]
+            self.session.taper = (values["taper_start_px"] / 1024.0, values["taper_end_px"] / 1024.0)
         self.brush_changed.emit()
 
     # ---- list ----------------------------------------------------------------------
@@ -156,7 +176,7 @@ class StrokesPanel(QWidget):
             self.list.addItem(item)
             item.setSelected(stroke.id in selected)
         gain = self.session.synth.gain
-        self.gain.setValue(round(gain / max(self.session.default_gain, 1e-9) * GAIN_STEPS / 3))
+        self.gain.setValue(round(min(gain, GAIN_MAX) / GAIN_MAX * GAIN_STEPS))
         self.gain_label.setText(f"{gain:.1f}")
         self.curve.set_curve(self.session.synth.curve)
         self._syncing = False
@@ -189,6 +209,6 @@ class StrokesPanel(QWidget):
 
     def _gain_moved(self, value: int) -> None:
         if not self._syncing and self.session is not None:
-            gain = value / (GAIN_STEPS / 3) * self.session.default_gain
+            gain = value / GAIN_STEPS * GAIN_MAX
             self.gain_label.setText(f"{gain:.1f}")
             self.session.set_gain(gain)

@@ -1,10 +1,14 @@
 """The default statistics store: one embedded HDF5 file that holds many entries (SPEC §5).
 
-Layout: root attributes `format="wrinkle-stats"`, `version=1`; one group per entry,
-`/entries/<name>/`, with the datasets `theta`, `lines`, `extent`, `sigmas_px` and
-`cell_regions` (variable-length UTF-8 strings), chunked and gzip-compressed, and the
+Layout: root attributes `format="wrinkle-stats"`, `version=2`; one group per entry,
+`/entries/<name>/`, with the datasets `theta`, `lines`, `extent`, `sigmas_px`, `noise_floor`
+and `cell_regions` (variable-length UTF-8 strings), chunked and gzip-compressed, and the
 metadata as attributes (dict fields as JSON strings), so an entry describes itself without
 the template file. No pickle.
+
+Version 1 entries (written before profiles were made robust to skin texture) have no
+`noise_floor`; their profiles are the plain mean of every traced line, diluted by pores and
+noise, so they are refused with a message that says how to extract them again.
 
 HDF5 is not crash-safe when changed in place, so every write is copy-on-write: under an
 exclusive lock on the sibling file `<path>.lock`, the library is copied into a new file
@@ -32,7 +36,7 @@ from stats_library.stores import PathStore
 from stats_library.statistics import MASKED_REGION, StatisticsError, WrinkleStatistics
 
 FORMAT = "wrinkle-stats"
-VERSION = 1
+VERSION = 2
 ENTRIES = "entries"
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+\-]{0,127}")
@@ -196,6 +200,7 @@ def read_entry(group: h5py.Group, where: str) -> WrinkleStatistics:
             lines=arrays["lines"],
             extent=arrays["extent"],
             sigmas_px=arrays["sigmas_px"],
+            noise_floor=arrays["noise_floor"],
             cell_regions=regions,
             **meta,
         )
@@ -206,7 +211,7 @@ def read_entry(group: h5py.Group, where: str) -> WrinkleStatistics:
 def describe_entry(group: h5py.Group, where: str) -> dict[str, Any]:
     """Metadata of the entry in `group` (as `WrinkleStatistics.metadata()` plus the region
     labels) without reading `theta` or `lines`."""
-    datasets = _checked_datasets(group, where)
+    datasets = _checked_datasets(group, where, for_use=False)
     meta = _read_metadata(group, where)
     theta_shape = datasets["theta"].shape
     extent = _read(datasets["extent"], "extent", where)
@@ -220,6 +225,7 @@ def describe_entry(group: h5py.Group, where: str) -> dict[str, Any]:
         "n_cells": int(theta_shape[1]),
         "max_radius": int(theta_shape[3] - 1),
         "regions": sorted({str(r) for r in regions} - {MASKED_REGION}),
+        "outdated": outdated(group, where),
     }
 
 
@@ -303,10 +309,24 @@ def _check_root(f: h5py.File, label: str) -> None:
         raise StoreError(f"{label}: '/{ENTRIES}' is not an HDF5 group")
 
 
-def _checked_datasets(group: h5py.Group, where: str) -> dict[str, Any]:
-    """The entry's datasets after checking presence, kind and shape (nothing read yet)."""
+def outdated(group: h5py.Group, where: str) -> str | None:
+    """Why an entry cannot be used any more (written by library version 1), or None."""
+    if group.get("noise_floor") is None and group.get("theta") is not None:
+        return (f"{where} was extracted by an older Wrinkle Studio (library version 1: plain-mean profiles diluted "
+                f"by skin texture, no 'noise_floor'); extract it again from its example{_source_hint(group)} with "
+                "`wrinkles extract`, or delete it")
+    return None
+
+
+def _checked_datasets(group: h5py.Group, where: str, for_use: bool = True) -> dict[str, Any]:
+    """The entry's datasets after checking presence, kind and shape (nothing read yet); an
+    outdated entry is refused for use but may be described."""
     found: dict[str, Any] = {}
-    for key in ("theta", "lines", "extent", "cell_regions", "sigmas_px"):
+    old = outdated(group, where)
+    if old is not None and for_use:
+        raise StoreError(old)
+    keys = ("theta", "lines", "extent", "cell_regions", "sigmas_px") + (() if old else ("noise_floor",))
+    for key in keys:
         obj = group.get(key)
         if obj is None and key == "sigmas_px" and key in group.attrs:
             obj = np.asarray(group.attrs[key])
@@ -320,17 +340,31 @@ def _checked_datasets(group: h5py.Group, where: str) -> dict[str, Any]:
     if theta.ndim != 4 or theta.shape[2] != 8 or theta.shape[3] < 2:
         raise StoreError(f"{where}: dataset 'theta' has shape {theta.shape}, expected (scales, cells, 8, R+1)")
     m, cells = theta.shape[:2]
-    expected = {"lines": (m, cells, 8), "extent": (m,), "sigmas_px": (m,), "cell_regions": (cells,)}
+    expected = {"lines": (m, cells, 8), "extent": (m,), "sigmas_px": (m,), "cell_regions": (cells,),
+                "noise_floor": (m, cells)}
     for key, shape in expected.items():
+        if key not in found:
+            continue
         if tuple(found[key].shape) != shape:
             raise StoreError(f"{where}: dataset '{key}' has shape {tuple(found[key].shape)}, expected {shape}")
-    kinds = {"theta": "f", "lines": "iu", "extent": "f", "sigmas_px": "fiu"}
+    kinds = {"theta": "f", "lines": "iu", "extent": "f", "sigmas_px": "fiu", "noise_floor": "f"}
     for key, allowed in kinds.items():
+        if key not in found:
+            continue
         if found[key].dtype.kind not in allowed:
             raise StoreError(f"{where}: dataset '{key}' has type {found[key].dtype}, expected numbers")
     if h5py.check_string_dtype(found["cell_regions"].dtype) is None:
         raise StoreError(f"{where}: dataset 'cell_regions' has type {found['cell_regions'].dtype}, expected strings")
     return found
+
+
+def _source_hint(group: h5py.Group) -> str:
+    """` (FILE)` when the entry's attributes name its example file."""
+    try:
+        name = json.loads(_as_str(group.attrs.get("source", "{}"))).get("file", "")
+    except (json.JSONDecodeError, AttributeError):
+        return ""
+    return f" ({name})" if isinstance(name, str) and name else ""
 
 
 def _read(source: Any, key: str, where: str) -> np.ndarray:
@@ -389,6 +423,7 @@ def _write_entry(entries: h5py.Group, name: str, stats: WrinkleStatistics, json_
     _compressed(group, "lines", stats.lines, (1, cells, 8))
     _compressed(group, "extent", stats.extent, (m,))
     _compressed(group, "sigmas_px", stats.sigmas_px, (m,))
+    _compressed(group, "noise_floor", stats.noise_floor, (m, cells))
     regions = np.array(stats.cell_regions, dtype=object).reshape(cells)
     _compressed(group, "cell_regions", regions, (cells,), dtype=h5py.string_dtype("utf-8"))
     group.attrs["resolution"] = np.int64(stats.resolution)

@@ -79,6 +79,7 @@ def test_stroke_overlay_shows_drawn_and_in_progress_strokes_in_the_3d_view(windo
 def test_split_view_shows_the_original_left_and_the_result_right(window):
     vp = window.viewport
     window.strokes_action.setChecked(False)
+    window.session.set_gain(4.0)  # the demo forehead's coarse scales are faint at the example's own strength
     _draw(window)
     result = _frame(vp)
     window.result_action.setChecked(False)
