@@ -23,10 +23,10 @@ class WrinkleStatistics:
 
     `theta[s, c, k, t]` is the mean normal-rotation angle (radians) at distance `t` pixels
     from a center-line, for scale `s`, template cell `c` and direction bin `k`; `lines`
-    counts the traced cross-sections behind each profile. `noise_floor[s, c]` is the cell's
-    background level of Θ_s (radians; the median over its pixels), against which the lines
-    were weighed (zeros: none known, e.g. a hand-made entry). Distances are in pixels of a map
-    of side `resolution`.
+    counts the traced cross-sections that carry weight in each profile. `noise_floor[s, c]` is
+    the cell's noise level of Θ_s (radians: the RMS that noise alone gives, read from the lower
+    quartile of its pixels' Θ_s), against which the lines were weighed (zeros: none known, e.g.
+    a hand-made entry). Distances are in pixels of a map of side `resolution`.
     """
 
     theta: np.ndarray

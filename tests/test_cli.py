@@ -51,6 +51,23 @@ def test_extract_list_show(example_files, tmp_path, capsys):
     assert "forehead" in capsys.readouterr().out
 
 
+def test_entries_of_an_older_library_are_listed_outdated_and_refused(example_files, tmp_path, capsys):
+    import h5py
+
+    folder, _ = example_files
+    lib = tmp_path / "lib.h5"
+    assert cli.main(["extract", str(folder / "face_normal.png"), "-s", f"h5:{lib}", "-n", "old", "-q"]) == 0
+    with h5py.File(lib, "a") as f:
+        f.attrs["version"] = 1
+        del f["entries/old/noise_floor"]
+    capsys.readouterr()
+    assert cli.main(["stats", "list", str(lib)]) == 0
+    assert "OUTDATED" in capsys.readouterr().out
+    assert cli.main(["stats", "show", f"{lib}#old"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "face_normal.png" in err and "wrinkles extract" in err and "Traceback" not in err
+
+
 def test_extract_displacement_matches_normal_map_statistics(example_files, tmp_path):
     folder, strength = example_files
     lib = tmp_path / "lib.h5"

@@ -128,7 +128,7 @@ def reference(normals, mask, stats, strokes, mode="sum", gain=1.0):
                 for w in synthesis.stroke_wrinkles(st, size, M, mode=mode, placement=PLACEMENT, fades=engine.fades,
                                                    group=2 * i)]
     assert len(wrinkles) == len(strokes) + sum(st.mirror for st in strokes)
-    own = [synthesis.paper_rows(w) if paper else
+    own = [synthesis.wrinkle_rows(w) if paper else
            synthesis.wrinkle_rows(w, synthesis.duplicate_coverage(w, wrinkles, engine.duplicate_radius))
            for w in wrinkles]
     for s in range(M):
@@ -157,8 +157,9 @@ def reference(normals, mask, stats, strokes, mode="sum", gain=1.0):
                 if len(rows) and near:
                     y = np.array([j * h, i * h], float)
                     omega = np.zeros(2)
-                    for g in np.unique(rows[:, synthesis.GROUP]):
-                        segs = rows[rows[:, synthesis.GROUP] == g]
+                    groups = np.zeros(len(rows)) if paper else rows[:, synthesis.GROUP]
+                    for g in np.unique(groups):
+                        segs = rows[groups == g]
                         one, nearest = ref_wrinkle(y, segs, engine.reach[s], paper, lookup)
                         if not paper and h == 1 and nearest < synthesis.ANTIALIAS_RADIUS:
                             one = sum(ref_wrinkle(y + np.array([ox, oy]), segs, engine.reach[s], paper, lookup)[0]
@@ -527,6 +528,34 @@ def test_incremental_equals_full_synthesis():
     full = synthesis.synthesize(normals, mask, stats, PLACEMENT, list(alive.values()))
     assert len(alive) > 5
     assert angles_between(engine.output.astype(np.float64), full.astype(np.float64)).max() < 1e-4
+
+
+def test_incremental_equals_full_when_scales_or_mirrors_change():
+    """Edits that change which scales a stroke has beside a near-duplicate, or switch its mirror
+    off on the midline (its own duplicate), keep the coverage sums equal to fresh ones."""
+    size = 256
+    stats = uniform_statistics(size)
+    engine = synthesis.Synthesizer(*flat(size), stats, PLACEMENT)
+    u = np.linspace(0.3, 0.7, 60)
+    partner = Stroke(np.column_stack([u, np.full_like(u, 0.5), np.where(u < 0.55, 0.0, 1.0)]), id="partner")
+    engine.add(partner)
+    points = [[x, 0.5 + 1.0 / size, 0.0] for x in np.linspace(0.3, 0.5, 30)]
+    grower = Stroke(np.array(points), id="grower")
+    engine.add(grower)
+    for k in range(1, 4):
+        points.append([0.5 + 0.004 * k, 0.5 + 1.0 / size, 1.0])
+        grower = grower.copy(points=np.array(points))
+        engine.replace(grower, open_end=True)
+    engine.replace(grower)
+    midline = line_stroke(0.5 + 0.5 / size, 0.3, 0.5 + 0.5 / size, 0.7, 0.4, sid="midline", mirror=True)
+    engine.add(midline)
+    engine.replace(midline.copy(brush={"mirror": False}))
+    fresh = synthesis.synthesize(*flat(size), stats, PLACEMENT, [partner, grower, midline.copy(brush={"mirror": False})])
+    assert angles_between(engine.output.astype(np.float64), fresh.astype(np.float64)).max() < 1e-6
+    index = synthesis.WrinkleIndex(engine._wrinkles.values(), engine.duplicate_radius)
+    for group, wrinkle in engine._wrinkles.items():
+        total = synthesis.coverage_sum(wrinkle, index.neighbours(wrinkle), engine.duplicate_radius)
+        np.testing.assert_allclose(engine._totals[group], total, atol=1e-9)
 
 
 def test_open_end_leaves_the_tip_unfaded_until_committed():

@@ -477,13 +477,14 @@ def valid_cells(lines: np.ndarray, masked: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True, inline="always")
 def _polar_coordinates(dx, dy, r):
-    """Bins (k0, k1), angular fraction, radius sample and fraction of a lookup at (d, r)."""
-    a = np.arctan2(dy, dx) / (np.pi / 4.0)
+    """Bins (k0, k1), angular fraction, radius sample and fraction of a lookup at (d, r ≥ 0)."""
+    a = math.atan2(dy, dx) * (4.0 / math.pi)
     if a < 0.0:
         a += 8.0
-    k0 = int(np.floor(a)) % 8
-    i0 = int(np.floor(r))
-    return k0, (k0 + 1) % 8, a - np.floor(a), i0, r - i0
+    floor_a = math.floor(a)
+    k0 = int(floor_a) % 8
+    i0 = int(r)
+    return k0, (k0 + 1) % 8, a - floor_a, i0, r - i0
 
 
 @numba.njit(cache=True, inline="always")
@@ -537,18 +538,12 @@ def profile_value(profiles, s, cell, dx, dy, r, extent, cubic=False):
 
 @numba.njit(cache=True, inline="always")
 def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, extent, cubic=False):
-    """θ^{P(y)}_s(d, r): the cells' lookups blended by dual-graph weights, invalid cells dropped."""
+    """θ^{P(y)}_s(d, r): the cells' lookups blended by dual-graph weights, invalid cells dropped;
+    linear in r, or with `cubic` C¹ (see `_radial_weights`)."""
     if r < 0.0 or r > extent or r >= profiles.shape[3] - 1:
         return 0.0
-    a = math.atan2(dy, dx) * (4.0 / math.pi)
-    if a < 0.0:
-        a += 8.0
-    floor_a = math.floor(a)
-    k0 = int(floor_a) & 7
-    k1 = (k0 + 1) & 7
-    fa = a - floor_a
-    i0 = int(r)
-    w0, w1, w2, w3 = _radial_weights(i0, r - i0, profiles.shape[3], cubic)
+    k0, k1, fa, i0, fr = _polar_coordinates(dx, dy, r)
+    w0, w1, w2, w3 = _radial_weights(i0, fr, profiles.shape[3], cubic)
     total = 0.0
     norm = 0.0
     for j in range(cell_ids.shape[0]):
@@ -556,15 +551,7 @@ def blended_profile_value(profiles, valid, s, cell_ids, weights, dx, dy, r, exte
         wj = weights[j]
         if cell < 0 or wj <= 0.0 or not valid[s, cell]:
             continue
-        v0 = w1 * profiles[s, cell, k0, i0] + w2 * profiles[s, cell, k0, i0 + 1]
-        v1 = w1 * profiles[s, cell, k1, i0] + w2 * profiles[s, cell, k1, i0 + 1]
-        if w0 != 0.0:
-            v0 += w0 * profiles[s, cell, k0, i0 - 1]
-            v1 += w0 * profiles[s, cell, k1, i0 - 1]
-        if w3 != 0.0:
-            v0 += w3 * profiles[s, cell, k0, i0 + 2]
-            v1 += w3 * profiles[s, cell, k1, i0 + 2]
-        total += wj * ((1.0 - fa) * max(v0, 0.0) + fa * max(v1, 0.0))
+        total += wj * _cell_value(profiles, s, cell, k0, k1, fa, i0, w0, w1, w2, w3)
         norm += wj
     if norm <= 0.0:
         return 0.0
@@ -578,7 +565,8 @@ def _sample_kernel(profiles, dx, dy, r, extent, out):
 
 
 def _sample_cell(stats, s: int, cell: int, dx: np.ndarray, dy: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """θ^P_s(d, r) of one cell at directions (dx, dy) and radii r, as synthesis looks it up."""
+    """θ^P_s(d, r) of one cell at directions (dx, dy) and radii r, as `sum`-mode synthesis looks
+    it up (C¹ in r; `paper` mode reads it linearly)."""
     if not (0 <= s < stats.n_scales and 0 <= cell < stats.n_cells):
         raise ValueError(f"scale {s} / cell {cell} outside {stats.n_scales} scales × {stats.n_cells} cells")
     profiles = filled_profiles(stats.theta[s:s + 1, cell:cell + 1], stats.lines[s:s + 1, cell:cell + 1])
@@ -589,7 +577,7 @@ def _sample_cell(stats, s: int, cell: int, dx: np.ndarray, dy: np.ndarray, r: np
 
 
 def polar_profile(stats, s: int, cell: int, n_angles: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """θ^P_s(d, r) of one cell around the circle (Fig. 9/11) with the lookup synthesis uses.
+    """θ^P_s(d, r) of one cell around the circle (Fig. 9/11) with the lookup `sum`-mode synthesis uses.
 
     Returns `angles (n_angles,)` in radians (direction d = (cos a, sin a), x along columns, y
     up), `radii (R+1,)` in pixels of the statistics' map and `values (n_angles, R+1)` in

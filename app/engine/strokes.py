@@ -163,7 +163,8 @@ class Stroke:
     @property
     def taper(self) -> tuple[float, float]:
         """Brush taper: fade-in and fade-out lengths at the start and end, in UV units (fractions
-        of the map side), on top of the fade every wrinkle has at its ends."""
+        of the map side), on top of the fade every wrinkle has at its ends (`sum` mode; `paper`
+        mode has neither)."""
         value = self.brush.get("taper", (0.0, 0.0))
         return float(value[0]), float(value[1])
 

@@ -12,7 +12,7 @@ towards itself, about `a = (d_y, −d_x, 0)`. How wrinkles and scales combine is
   strokes of one wrinkle (near-coincident, near-parallel) are counted once: along each
   stroke, its coverage is divided by the coverage of all strokes lying with it, beyond 1
   (`duplicate_coverage`). Wrinkles fade in and out at their ends over a length tied to the
-  scale (times the brush's taper); the direction follows the stroke's smoothed tangent; the
+  scale, and over the brush's taper on top; the direction follows the stroke's smoothed tangent; the
   profile is read with a C¹ interpolation in `r`; and each wrinkle is box-filtered (2×2
   samples) on the texels that straddle its centre-line.
 - `paper`: §5.2 literally: within a scale the soft-nearest runs over all strokes together
@@ -21,8 +21,10 @@ towards itself, about `a = (d_y, −d_x, 0)`. How wrinkles and scales combine is
 
 In `sum` mode every wrinkle's contribution is independent of the others, so an edit adds the
 difference between a changed wrinkle's new and old contribution, only on the pixels within
-reach (statistics extent + 3σ_w) of the segments that changed: its cost does not depend on
-the number of other strokes. `paper` mode recomputes those pixels from all strokes.
+reach (statistics extent + 3σ_w) of the segments that changed — the edited stroke's and those
+of the strokes whose coverage it changes: its per-pixel work does not depend on the number of
+other strokes (the bookkeeping visits each once). `paper` mode recomputes those pixels from
+all strokes.
 """
 
 from __future__ import annotations
@@ -216,7 +218,7 @@ def _bbox(xy: np.ndarray) -> np.ndarray:
     return np.concatenate([xy.min(axis=0), xy.max(axis=0)]) if len(xy) else np.array([np.inf, np.inf, -np.inf, -np.inf])
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True, eq=False)
 class Wrinkle:
     """One wrinkle's centre-line in pixels `(col, row)`, densified to 1 px: points, tangents and
     per scale the coverage `μ_s(pressure) × end fades` (before duplicates are divided out)."""
@@ -243,9 +245,10 @@ def stroke_wrinkles(stroke: Stroke, size: int, n_scales: int, curve: PressureCur
                     open_end: bool = False) -> list[Wrinkle]:
     """The wrinkles of a stroke: itself and, with brush `mirror`, its reflection about the
     face's midline (group `group + 1`). `fades[s]` is the fade length at scale s in pixels
-    (None: none), times the brush taper; `open_end` leaves the end unfaded (a stroke still being drawn). In `paper`
+    (None: none); the brush taper (UV units) is a second fade on top; `open_end` leaves the end
+    unfaded (a stroke still being drawn). In `paper`
     mode there are no fades and no tangents (the kernel then uses the geometric direction), and
-    the engine puts all rows in one group (`paper_rows`)."""
+    the kernels take all wrinkles as one."""
     if not stroke.visible or len(stroke.points) == 0:
         return []
     paper = mode == "paper"
@@ -285,15 +288,6 @@ def wrinkle_rows(wrinkle: Wrinkle, coverage: np.ndarray | None = None) -> list[n
         seg[:, GAIN] = wrinkle.gain
         seg[:, GROUP] = wrinkle.group
         rows.append(np.ascontiguousarray(seg[(seg[:, CA] > 0) | (seg[:, CB] > 0)]))
-    return rows
-
-
-def paper_rows(wrinkle: Wrinkle) -> list[np.ndarray]:
-    """A wrinkle's rows for `paper` mode: all in group 0, so the soft-nearest of §5.2 runs over
-    every stroke of a scale together and the nearest takes over."""
-    rows = wrinkle_rows(wrinkle)
-    for part in rows:
-        part[:, GROUP] = 0.0
     return rows
 
 
@@ -363,10 +357,9 @@ def coverage_terms(wrinkle: Wrinkle, other: Wrinkle, rho: np.ndarray, start: int
     those near the part of `other` in `near_box`): `(idx, terms (n, m))`, the distance weight
     times the alignment weight times `other`'s coverage at its point nearest to each."""
     rho = np.asarray(rho, dtype=np.float64)
-    both = wrinkle.scales & other.scales
-    if other.group == wrinkle.group or not both.any():
+    if other.group == wrinkle.group or not (wrinkle.scales & other.scales).any():
         return np.zeros(0, dtype=np.int64), np.zeros((0, len(rho)))
-    radius = DUPLICATE_CUTOFF * float(rho[both].max())
+    radius = DUPLICATE_CUTOFF * float(rho.max())  # the same for every pair: edits add and remove alike
     idx = _inside(wrinkle.xy, other.box if near_box is None else near_box, radius, start)
     if len(idx) == 0:
         return idx, np.zeros((0, len(rho)))
@@ -392,12 +385,16 @@ def coverage_sum(wrinkle: Wrinkle, others: Iterable[Wrinkle], rho: np.ndarray, s
     return total
 
 
+def _leading(same: np.ndarray) -> int:
+    """How many leading entries of a bool array are True."""
+    return len(same) if same.all() else int(np.argmin(same))
+
+
 def shared_points(a: Wrinkle, b: Wrinkle) -> int:
     """How many leading points two versions of a wrinkle share exactly (position, tangent, coverage)."""
     n = min(len(a.xy), len(b.xy))
-    same = (np.all(a.xy[:n] == b.xy[:n], axis=1) & np.all(a.tangents[:n] == b.tangents[:n], axis=1)
-            & np.all(a.coverage[:n] == b.coverage[:n], axis=1))
-    return n if same.all() else int(np.argmin(same))
+    return _leading(np.all(a.xy[:n] == b.xy[:n], axis=1) & np.all(a.tangents[:n] == b.tangents[:n], axis=1)
+                    & np.all(a.coverage[:n] == b.coverage[:n], axis=1))
 
 
 def duplicate_coverage(wrinkle: Wrinkle, others: Iterable[Wrinkle], rho: np.ndarray) -> np.ndarray:
@@ -406,7 +403,12 @@ def duplicate_coverage(wrinkle: Wrinkle, others: Iterable[Wrinkle], rho: np.ndar
     (`coverage_sum`). Two coincident strokes give one wrinkle (1.14× as strong), two strokes
     that continue each other with complementary fades give exactly one, parallel strokes
     further apart than ~2ρ_s and crossing strokes add fully."""
-    return wrinkle.coverage / coverage_divisor(coverage_sum(wrinkle, others, rho))
+    return divided_coverage(wrinkle, coverage_sum(wrinkle, others, rho))
+
+
+def divided_coverage(wrinkle: Wrinkle, total: np.ndarray) -> np.ndarray:
+    """The wrinkle's own coverage divided by `coverage_divisor` of its coverage sum `total`."""
+    return wrinkle.coverage / coverage_divisor(total)
 
 
 def coverage_divisor(c: np.ndarray) -> np.ndarray:
@@ -427,14 +429,14 @@ class WrinkleIndex:
         self.scales = np.array([w.scales for w in self.wrinkles], dtype=bool).reshape(-1, m)
 
     def neighbours(self, wrinkle: Wrinkle, start: int = 0) -> list[Wrinkle]:
-        """The other wrinkles whose boxes come within the duplicate radius (of the scales they
-        share) of `wrinkle`'s points from `start` on."""
+        """The other wrinkles sharing a scale with `wrinkle` whose boxes come within the largest
+        duplicate radius of its points from `start` on."""
         if not self.wrinkles or start >= len(wrinkle.xy):
             return []
-        both = self.scales & wrinkle.scales[None, :]
-        radius = DUPLICATE_CUTOFF * np.max(np.where(both, self.rho[None, :], -np.inf), axis=1)
+        radius = DUPLICATE_CUTOFF * float(self.rho.max())
         box = wrinkle.box if start == 0 else _bbox(wrinkle.xy[start:])
-        close = ((self.boxes[:, 0] - radius <= box[2]) & (self.boxes[:, 2] + radius >= box[0])
+        close = (((self.scales & wrinkle.scales[None, :]).any(axis=1))
+                 & (self.boxes[:, 0] - radius <= box[2]) & (self.boxes[:, 2] + radius >= box[0])
                  & (self.boxes[:, 1] - radius <= box[3]) & (self.boxes[:, 3] + radius >= box[1]))
         return [self.wrinkles[i] for i in np.nonzero(close)[0] if self.wrinkles[i].group != wrinkle.group]
 
@@ -461,14 +463,8 @@ def _closest_xy(px, py, ax, ay, bx, by):
 
 @numba.njit(cache=True, inline="always")
 def _closest_row(px, py, segs, k):
-    """`_closest_xy` for row k of `segs` (no view made)."""
+    """`_closest_xy` for row k of `segs`."""
     return _closest_xy(px, py, segs[k, AX], segs[k, AY], segs[k, BX], segs[k, BY])
-
-
-@numba.njit(cache=True, inline="always")
-def _closest(px, py, seg):
-    """`_closest_xy` for a segment row."""
-    return _closest_xy(px, py, seg[0], seg[1], seg[2], seg[3])
 
 
 @numba.njit(cache=True, parallel=True)
@@ -487,7 +483,7 @@ def _mark_buckets_kernel(segs, reach, n_buckets, step, out):
             cy = (i * BUCKET + 0.5 * (BUCKET - 1)) * step
             for j in range(j0, j1 + 1):
                 cx = (j * BUCKET + 0.5 * (BUCKET - 1)) * step
-                d2, _ = _closest(cx, cy, seg)
+                d2, _ = _closest_row(cx, cy, segs, k)
                 if math.sqrt(d2) - half <= reach:
                     out[i, j] = True
 
@@ -521,20 +517,22 @@ def _tile_candidates_kernel(segs, reach, n_tiles, tile, tiles_wanted):
 
 
 @numba.njit(cache=True)
-def _bucket_runs(cx, cy, spread, reach, segs, cand):
-    """The candidate rows that can matter to a bucket, grouped by wrinkle: `(kept, runs,
-    n_runs)` with wrinkle g's rows `kept[runs[g]:runs[g + 1]]`.
+def _bucket_runs(cx, cy, spread, reach, segs, cand, literal):
+    """The candidate rows that can matter to a bucket, grouped by wrinkle (all in one with
+    `literal`, §5.2's soft-nearest over every stroke): `(kept, runs, n_runs)` with wrinkle g's
+    rows `kept[runs[g]:runs[g + 1]]`.
 
     A wrinkle is kept if it can come within `reach` of a sample of the bucket; of its rows
     only those that can lie within 3σ_w of its nearest one (`spread`: bucket centre to its
     farthest sample).
     """
     n = cand.shape[0]
-    group = np.empty(n, dtype=np.float64)
+    group = np.zeros(n, dtype=np.float64)
     centre_d = np.empty(n, dtype=np.float64)
     for q in range(n):
-        d2, _ = _closest(cx, cy, segs[cand[q]])
-        group[q] = segs[cand[q], GROUP]
+        d2, _ = _closest_row(cx, cy, segs, cand[q])
+        if not literal:
+            group[q] = segs[cand[q], GROUP]
         centre_d[q] = math.sqrt(d2)
     order = np.argsort(group, kind="mergesort")
     kept = np.empty(n, dtype=np.int64)
@@ -681,7 +679,7 @@ def _summed_omega(px, py, segs, kept, runs, n_runs, dist2, param, reach, literal
 @numba.njit(cache=True, inline="always")
 def _near_changed(px, py, changed, near, n_near, limit):
     for q in range(n_near):
-        d2, _ = _closest(px, py, changed[near[q]])
+        d2, _ = _closest_row(px, py, changed, near[q])
         if d2 <= limit * limit:
             return True
     return False
@@ -692,7 +690,7 @@ def _changed_near_bucket(cx, cy, half, limit, changed):
     near = np.empty(changed.shape[0], dtype=np.int64)
     n_near = 0
     for q in range(changed.shape[0]):
-        d2, _ = _closest(cx, cy, changed[q])
+        d2, _ = _closest_row(cx, cy, changed, q)
         if math.sqrt(d2) - half <= limit:
             near[n_near] = q
             n_near += 1
@@ -719,7 +717,8 @@ def _gather_kernel(buckets, step, tile_offsets, tile_ids, segs, changed, restric
         if restrict and n_near == 0:
             continue
         tile = (bi // TILE_BUCKETS) * n_tiles + bj // TILE_BUCKETS
-        kept, runs, n_runs = _bucket_runs(cx, cy, spread, reach, segs, tile_ids[tile_offsets[tile]:tile_offsets[tile + 1]])
+        kept, runs, n_runs = _bucket_runs(cx, cy, spread, reach, segs, tile_ids[tile_offsets[tile]:tile_offsets[tile + 1]],
+                                          literal)
         dist2 = np.empty(kept.shape[0], dtype=np.float64)
         param = np.empty(kept.shape[0], dtype=np.float64)
         for r in range(bi * BUCKET, min((bi + 1) * BUCKET, n)):
@@ -756,8 +755,8 @@ def _delta_kernel(buckets, step, old, new, changed, reach, need, cell_ids, weigh
         near, n_near = _changed_near_bucket(cx, cy, half, limit, changed)
         if n_near == 0:
             continue
-        kept_o, runs_o, n_o = _bucket_runs(cx, cy, spread, reach, old, all_old)
-        kept_n, runs_n, n_n = _bucket_runs(cx, cy, spread, reach, new, all_new)
+        kept_o, runs_o, n_o = _bucket_runs(cx, cy, spread, reach, old, all_old, False)
+        kept_n, runs_n, n_n = _bucket_runs(cx, cy, spread, reach, new, all_new, False)
         dist2 = np.empty(max(kept_o.shape[0], kept_n.shape[0]), dtype=np.float64)
         param = np.empty(dist2.shape[0], dtype=np.float64)
         for r in range(bi * BUCKET, min((bi + 1) * BUCKET, n)):
@@ -871,7 +870,7 @@ def _compose_kernel(buckets, mask, normals, omega, offsets, nodes, steps, gain, 
 @dataclasses.dataclass
 class Change:
     """What an edit recomputed: the bounding box `(r0, r1, c0, c1)` (exclusive ends) and the
-    number of texels whose normal changed."""
+    number of texels in the recomputed buckets."""
 
     box: tuple[int, int, int, int] | None
     texels: int
@@ -1008,8 +1007,7 @@ class Synthesizer:
         raw = []
         for segs in per_scale:
             segs = np.array(segs, dtype=np.float64).reshape(-1, N_COLUMNS)
-            if self.mode == "paper":
-                segs[:, GROUP] = 0.0
+            segs[:, GROUP] = -1.0 - segs[:, GROUP]  # never a stroke's group (those are ≥ 0)
             raw.append(segs)
         self._raw = raw
         return self.resynthesize()
@@ -1130,77 +1128,67 @@ class Synthesizer:
 
     def _wrinkle_rows(self, wrinkle: Wrinkle) -> list[np.ndarray]:
         if self.mode == "paper":
-            return paper_rows(wrinkle)
-        return wrinkle_rows(wrinkle, wrinkle.coverage / coverage_divisor(self._totals[wrinkle.group]))
+            return wrinkle_rows(wrinkle)
+        return wrinkle_rows(wrinkle, divided_coverage(wrinkle, self._totals[wrinkle.group]))
+
+    def _update_coverage(self, old: list[Wrinkle], new: list[Wrinkle]) -> set[int]:
+        """Coverage sums after a stroke's wrinkles `old` became `new`: the new wrinkles' own
+        (reusing the points they share with their old version, unless the stroke is mirrored and
+        its two wrinkles may lie together), and what the change adds to and removes from the
+        sums of the wrinkles lying with them. Returns the groups whose divided coverage changed."""
+        rho = self.duplicate_radius
+        index = WrinkleIndex(self._wrinkles.values(), rho)
+        before = {w.group: w for w in old}
+        known = {w.group: self._totals.pop(w.group) for w in old if w.group in self._totals}
+        mirrored = len(old) > 1 or len(new) > 1
+        kept = {w.group: shared_points(before[w.group], w) if w.group in before and not mirrored else 0 for w in new}
+        own = {w.group for w in new}
+        region: dict[int, np.ndarray] = {}
+        partners: dict[int, Wrinkle] = {}
+        for w in new + old:
+            start = kept.get(w.group, 0) if w.group in known else 0
+            near = index.neighbours(w, start)
+            if w.group in own and w in new:
+                self._totals[w.group] = coverage_sum(w, near, rho, start, known.get(w.group))
+            box = _bbox(w.xy[start:])
+            seen = region.get(w.group, box)
+            region[w.group] = np.concatenate([np.minimum(seen[:2], box[:2]), np.maximum(seen[2:], box[2:])])
+            partners.update((o.group, o) for o in near if o.group not in own)
+        changed = set()
+        for g, other in partners.items():
+            delta = np.zeros_like(other.coverage)
+            for sign, versions in ((1.0, new), (-1.0, old)):
+                for w in versions:
+                    idx, terms = coverage_terms(other, w, rho, near_box=region[w.group])
+                    delta[idx] += sign * terms
+            if np.any(delta != 0.0):
+                total = self._totals[g] + delta
+                if not np.array_equal(coverage_divisor(self._totals[g]), coverage_divisor(total)):
+                    changed.add(g)
+                self._totals[g] = total
+        return changed
 
     def _refresh(self, old: list[Wrinkle], new: list[Wrinkle]) -> Change:
         """Bring the rows of a stroke's wrinkles (`old` replaced by `new`) up to date, and in
         `sum` mode the coverage sums of the wrinkles lying with them, and redo the nodes whose
         rows changed."""
         groups = {w.group for w in old} | {w.group for w in new}
-        old_totals = [(w.group, self._totals.pop(w.group)) for w in old if w.group in self._totals]
         if self.mode == "sum":
-            index = WrinkleIndex(self._wrinkles.values(), self.duplicate_radius)
-            rho = self.duplicate_radius
-            before = {w.group: w for w in old}
-            kept = {w.group: shared_points(before[w.group], w) if w.group in before else 0 for w in new}
-            known = dict(old_totals)
-            for w in new:
-                siblings = any(o.group != w.group and o.group // 2 == w.group // 2 for o in index.neighbours(w))
-                start = kept[w.group] if w.group in known and not siblings else 0
-                self._totals[w.group] = coverage_sum(w, index.neighbours(w, start), rho, start, known.get(w.group))
-            own = {w.group for w in new}
-            moved = [(w, kept.get(w.group, 0)) for w in new + old]
-            partners = {o.group: o for w, start in moved for o in index.neighbours(w, start) if o.group not in own}
-            changed = {}
-            for w, start in moved:
-                box = _bbox(w.xy[start:])
-                seen = changed.get(w.group, box)
-                changed[w.group] = np.concatenate([np.minimum(seen[:2], box[:2]), np.maximum(seen[2:], box[2:])])
-            for g, other in partners.items():
-                delta = np.zeros_like(other.coverage)
-                for sign, versions in ((1.0, new), (-1.0, old)):
-                    for w in versions:
-                        idx, terms = coverage_terms(other, w, rho, near_box=changed[w.group])
-                        delta[idx] += sign * terms
-                if np.any(delta != 0.0):
-                    before_total = self._totals[g]
-                    self._totals[g] = before_total + delta
-                    if not np.array_equal(coverage_divisor(before_total), coverage_divisor(self._totals[g])):
-                        groups.add(g)
-        old_rows, new_rows, changed = ([[] for _ in range(self.n_scales)] for _ in range(3))
-        for g in sorted(groups):
-            before = self._rows.pop(g, None)
-            after = self._wrinkle_rows(self._wrinkles[g]) if g in self._wrinkles else None
-            if after is not None:
-                self._rows[g] = after
-            for s in range(self.n_scales):
-                a = before[s] if before is not None else np.empty((0, N_COLUMNS))
-                b = after[s] if after is not None else np.empty((0, N_COLUMNS))
-                diff = _differing_rows(a, b)
-                if len(diff):
-                    old_rows[s].append(a)
-                    new_rows[s].append(b)
-                    changed[s].append(diff)
+            groups |= self._update_coverage(old, new)
+        edits = self._update_rows(groups)
         union = np.zeros((self.n_buckets, self.n_buckets), dtype=np.bool_)
         for s, lattice in enumerate(self.lattices):
-            if not changed[s]:
+            if not edits[s]:
                 continue
-            diff = np.concatenate(changed[s])
+            diff = np.concatenate([rows for _, _, rows in edits[s]])
             reach = float(self.reach[s]) + PAD
-            if self.mode == "paper":
-                marks = np.zeros((lattice.n_buckets,) * 2, dtype=np.bool_)
-                _mark_buckets_kernel(diff, reach, lattice.n_buckets, lattice.step, marks)
-                buckets = np.argwhere(marks).astype(np.int64)
             if not any(len(rows[s]) for rows in self._rows.values()) and not len(self._raw[s]):
                 self._omega(s).fill(0.0)
             elif self.mode == "paper":
-                self._gather(s, buckets, self.segment_table(s), diff)
+                self._gather(s, self._buckets_near(diff, reach, lattice), self.segment_table(s), diff)
             else:
-                for before, after, rows in zip(old_rows[s], new_rows[s], changed[s]):
-                    mine = np.zeros((lattice.n_buckets,) * 2, dtype=np.bool_)
-                    _mark_buckets_kernel(rows, reach, lattice.n_buckets, lattice.step, mine)
-                    _delta_kernel(np.argwhere(mine).astype(np.int64), lattice.step, before, after, rows,
+                for before, after, rows in edits[s]:
+                    _delta_kernel(self._buckets_near(rows, reach, lattice), lattice.step, before, after, rows,
                                   float(self.reach[s]), lattice.need, lattice.cell_ids, lattice.weights,
                                   self.profiles, self.valid, s, float(self.extent_stats[s]), float(self.ratio),
                                   self._omega(s))
@@ -1209,6 +1197,30 @@ class Synthesizer:
         if len(buckets):
             self._compose(buckets)
         return self._change(buckets)
+
+    def _update_rows(self, groups: set[int]) -> list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+        """New segment rows of the given wrinkles; per scale, `(old rows, new rows, rows that
+        differ)` of each wrinkle whose rows changed there."""
+        empty = np.empty((0, N_COLUMNS))
+        edits: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [[] for _ in range(self.n_scales)]
+        for g in sorted(groups):
+            before = self._rows.pop(g, None)
+            after = self._wrinkle_rows(self._wrinkles[g]) if g in self._wrinkles else None
+            if after is not None:
+                self._rows[g] = after
+            for s in range(self.n_scales):
+                a = before[s] if before is not None else empty
+                b = after[s] if after is not None else empty
+                diff = _differing_rows(a, b)
+                if len(diff):
+                    edits[s].append((a, b, diff))
+        return edits
+
+    @staticmethod
+    def _buckets_near(rows: np.ndarray, reach: float, lattice: _Lattice) -> np.ndarray:
+        marks = np.zeros((lattice.n_buckets,) * 2, dtype=np.bool_)
+        _mark_buckets_kernel(rows, reach, lattice.n_buckets, lattice.step, marks)
+        return np.argwhere(marks).astype(np.int64)
 
     def _all_buckets(self) -> np.ndarray:
         return np.argwhere(np.ones((self.n_buckets, self.n_buckets), dtype=np.bool_)).astype(np.int64)
@@ -1245,11 +1257,9 @@ class Synthesizer:
 def _differing_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The rows of two segment arrays that are not in their common prefix or suffix."""
     n = min(len(a), len(b))
-    same = np.all(a[:n] == b[:n], axis=1) if n else np.zeros(0, dtype=bool)
-    prefix = n if same.all() else int(np.argmin(same))
-    m = min(len(a), len(b)) - prefix
-    tail = np.all(a[len(a) - m:] == b[len(b) - m:], axis=1)[::-1] if m else np.zeros(0, dtype=bool)
-    suffix = m if tail.all() else int(np.argmin(tail))
+    prefix = _leading(np.all(a[:n] == b[:n], axis=1))
+    m = n - prefix
+    suffix = _leading(np.all(a[len(a) - m:] == b[len(b) - m:], axis=1)[::-1]) if m else 0
     return np.concatenate([a[prefix:len(a) - suffix], b[prefix:len(b) - suffix]])
 
 

@@ -214,6 +214,7 @@ def describe_entry(group: h5py.Group, where: str) -> dict[str, Any]:
     datasets = _checked_datasets(group, where, for_use=False)
     meta = _read_metadata(group, where)
     theta_shape = datasets["theta"].shape
+    old = outdated(group, where)
     extent = _read(datasets["extent"], "extent", where)
     sigmas = _read(datasets["sigmas_px"], "sigmas_px", where)
     regions = _read(datasets["cell_regions"].asstr(), "cell_regions", where)
@@ -225,7 +226,7 @@ def describe_entry(group: h5py.Group, where: str) -> dict[str, Any]:
         "n_cells": int(theta_shape[1]),
         "max_radius": int(theta_shape[3] - 1),
         "regions": sorted({str(r) for r in regions} - {MASKED_REGION}),
-        "outdated": outdated(group, where),
+        "outdated": old,
     }
 
 
@@ -310,8 +311,9 @@ def _check_root(f: h5py.File, label: str) -> None:
 
 
 def outdated(group: h5py.Group, where: str) -> str | None:
-    """Why an entry cannot be used any more (written by library version 1), or None."""
-    if group.get("noise_floor") is None and group.get("theta") is not None:
+    """Why an entry cannot be used any more (written by library version 1), or None. A newer
+    file's entry without a noise floor is damaged, not outdated (`_checked_datasets` says so)."""
+    if _as_int(group.file.attrs.get("version")) == 1 and group.get("noise_floor") is None and group.get("theta") is not None:
         return (f"{where} was extracted by an older Wrinkle Studio (library version 1: plain-mean profiles diluted "
                 f"by skin texture, no 'noise_floor'); extract it again from its example{_source_hint(group)} with "
                 "`wrinkles extract`, or delete it")

@@ -140,3 +140,30 @@ def test_picking_maps_screen_points_of_a_known_mesh_to_uv(qapp, qtbot):
     x = w / 2 + 0.25 / half_height * h / 2  # world x = +0.25 → u = 0.625
     assert vp.pick(x, y) == pytest.approx((0.625, 0.75), abs=2.0 / h)
     assert vp.pick(2, 2) is None
+
+
+def test_brush_taper_is_stored_with_new_strokes_and_fades_their_ends(window):
+    """The Strokes dock's Taper reaches the stroke (UV units), and a tapered stroke's ends are
+    weaker than the same stroke drawn without; the end of a stroke fades once the pen lifts."""
+    session = window.session
+    panel = window.panel
+    _draw(window)
+    plain = session.strokes[0]
+    assert "taper" not in plain.brush
+    panel.taper_start.setValue(60.0)
+    panel.taper_end.setValue(60.0)
+    _draw(window)
+    tapered = session.strokes[1]
+    assert tapered.brush["taper"] == pytest.approx([60 / 1024, 60 / 1024])
+    assert tapered.taper == pytest.approx((60 / 1024, 60 / 1024))
+    from app.engine.synthesis import synthesize
+
+    face = session.face
+    alone = [synthesize(face.normals, face.mask, session.synth.stats, face.placement, [s]) for s in (plain, tapered)]
+    start = plain.points[2, :2]
+    row, col = (int(round(x)) for x in cv.uv_to_pixel(start[0], start[1], session.size))
+    window_ = (slice(row - 12, row + 13), slice(col - 12, col + 13))
+    tilt = [np.arccos(np.clip((a[window_] * face.normals[window_]).sum(-1), -1, 1)).max() for a in alone]
+    assert 0 < tilt[1] < 0.6 * tilt[0]
+    panel.taper_start.setValue(0.0)
+    panel.taper_end.setValue(0.0)
