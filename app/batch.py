@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
-from app.engine.atomic import fsync_dir, file_sha256
+from stats_library.atomic import file_sha256, fsync_dir
 
 BATCH_EXTRA_MESSAGE = "wrinkles batch needs the 'batch' extra: pip install 'wrinkle-studio[batch]'"
 TEMP_MARK = ".batch-"
@@ -97,20 +97,21 @@ def _failure(source: str, exc: BaseException, start: float) -> Outcome:
 
 def _statistics(spec: tuple[str, Any]):
     """The statistics of a batch on this worker: an entry URI or a recipe, read once per process."""
-    from stats_library import recipes
+    from stats_library import operators
     from stats_library.registry import get_entry
 
     kind, value = spec
     key = repr(spec)
     if key not in _STATS_CACHE:
         _STATS_CACHE.clear()
-        _STATS_CACHE[key] = get_entry(value) if kind == "entry" else recipes.evaluate(value)
+        _STATS_CACHE[key] = get_entry(value) if kind == "entry" else operators.evaluate(value)
     return _STATS_CACHE[key]
 
 
 def extract_task(job: dict[str, Any]) -> Outcome:
     """Statistics of one example file stored as entry `job["entry"]` (as `wrinkles extract`)."""
     from app.engine import facemaps, profiles
+    from stats_library.atomic import file_source
     from stats_library.registry import put_entry
 
     start = time.perf_counter()
@@ -118,7 +119,7 @@ def extract_task(job: dict[str, Any]) -> Outcome:
     try:
         face = facemaps.load_face(source, job["landmarks"], **job["load"])
         stats = profiles.extract_statistics(
-            face.normals, face.mask, face.placement, source=profiles.file_source(source),
+            face.normals, face.mask, face.placement, source=file_source(source),
             description=f"extracted from {Path(source).name}", extra_params=face.params)
         put_entry(job["entry"], stats)
     except EXPECTED_ERRORS as exc:
@@ -324,7 +325,7 @@ def batch_apply(faces: Sequence[str | os.PathLike], strokes: str | os.PathLike, 
     `report.json` are skipped. `options` are `apply_strokes`' keywords (mode, gain, ...);
     `run` goes to `run_jobs`. The statistics and strokes are checked here before any work."""
     from app.engine.strokes import load_stroke_set
-    from stats_library import recipes
+    from stats_library import operators, recipes
     from stats_library.registry import get_entry, split_entry_uri
 
     require_dask()
@@ -337,7 +338,7 @@ def batch_apply(faces: Sequence[str | os.PathLike], strokes: str | os.PathLike, 
         label = stats
     else:
         spec = ("recipe", recipes.load_recipe(recipe))
-        recipes.evaluate(spec[1])
+        operators.evaluate(spec[1])
         label = f"recipe {recipe}"
     load_stroke_set(strokes)
     out = Path(out_dir).resolve()

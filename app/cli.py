@@ -88,6 +88,7 @@ def _progress_printer(quiet: bool):
 
 def cmd_extract(args) -> int:
     from app.engine import profiles
+    from stats_library.atomic import file_source
     from stats_library.registry import open_store
 
     store = open_store(args.store)
@@ -99,7 +100,7 @@ def cmd_extract(args) -> int:
     face = _load_example(args)
     stats = profiles.extract_statistics(
         face.normals, face.mask, face.placement, progress=_progress_printer(args.quiet),
-        source=profiles.file_source(args.source),
+        source=file_source(args.source),
         description=args.description or f"extracted from {Path(args.source).name}", extra_params=face.params)
     store.put(args.name, stats, overwrite=args.overwrite)
     print(f"{args.store}#{args.name}: {stats.n_scales} scales, {stats.n_cells} cells, "
@@ -270,7 +271,7 @@ def cmd_stats_recipe(args) -> int:
 
 
 def cmd_stats_eval(args) -> int:
-    from stats_library import recipes
+    from stats_library import operators, recipes
     from stats_library.registry import get_entry
 
     out = _output_entry(args.output, args.overwrite)
@@ -281,7 +282,7 @@ def cmd_stats_eval(args) -> int:
         if recipe.get("op") not in recipes.OPERATOR_OPS:
             raise UsageError(f"{args.recipe}: was not made by operators (provenance op {recipe.get('op')!r}), "
                              "so it has no recipe to re-evaluate")
-    return _store_result(out, recipes.evaluate(recipe), args.overwrite)
+    return _store_result(out, operators.evaluate(recipe), args.overwrite)
 
 
 def cmd_demo(args) -> int:
@@ -332,9 +333,9 @@ def _face(args, source: str, landmarks: str | None = None):
 
 
 def cmd_apply(args) -> int:
-    from app.engine.atomic import file_sha256
     from app.engine.pipeline import apply_strokes
     from app.engine.strokes import load_stroke_set
+    from stats_library.atomic import file_sha256
     from stats_library.registry import open_store, split_entry_uri
 
     store_uri, name = split_entry_uri(args.stats)

@@ -7,7 +7,7 @@ recomputed from the new profiles and its `description` is the recipe in words.
 An input is referred to in a recipe by its URI when it was read with `registry.get_entry`
 (`{"entry": "h5:lib.h5#A"}`), by its own recipe when it is an unstored operator result, and
 otherwise as `{"unstored": ...}` (fine for computing, but such a recipe cannot be
-re-evaluated).
+re-evaluated). `evaluate` re-runs a recipe on the entries it names.
 
 Decisions:
 - `theta` is combined linearly as stored, bin by bin: a bin or cell without lines is a zero
@@ -29,14 +29,16 @@ Decisions:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
-from typing import Any, Iterable, Mapping, Sequence, Union
+from typing import Any, Callable, Iterable, Mapping, Sequence, Union
 
 import numpy as np
 
 from stats_library import registry
-from stats_library.recipes import OPERATOR_OPS, cells_key, format_recipe, parse_region_key
+from stats_library.recipes import (OPERATOR_OPS, RecipeError, cells_key, format_recipe, parse_region_key,
+                                   validate_recipe)
 from stats_library.statistics import MASKED_REGION, StatisticsError, WrinkleStatistics
 
 RegionKey = Union[str, Sequence[int]]
@@ -137,6 +139,32 @@ def mix(
         regions[name] = input_recipe(stats)
     recipe = {"op": "mix", "regions": regions, "default": input_recipe(default)}
     return _result(default, theta, lines, recipe, _sources([default] + [s for _, s in items]), floor)
+
+
+def evaluate(recipe: dict[str, Any],
+             resolver: Callable[[str], WrinkleStatistics] = registry.get_entry) -> WrinkleStatistics:
+    """Re-run `recipe` against the library: every entry it names is read once through
+    `resolver` (all before any computing, so an unknown entry fails fast) and the operators
+    are applied again. The result's provenance equals the recipe."""
+    entries = {}
+    for uri in validate_recipe(recipe):
+        stats = resolver(uri)
+        if not isinstance(stats, WrinkleStatistics):
+            raise RecipeError(f"recipe entry '{uri}': the resolver returned {type(stats).__name__}, not statistics")
+        stats = dataclasses.replace(stats)
+        setattr(stats, registry.ENTRY_URI_ATTR, uri)
+        entries[uri] = stats
+
+    def run(node: dict[str, Any]) -> WrinkleStatistics:
+        if "entry" in node:
+            return entries[node["entry"]]
+        if node["op"] == "scale":
+            return scale(run(node["input"]), node["factor"], node.get("regions"), node.get("scales"))
+        if node["op"] == "blend":
+            return blend([(run(item["input"]), item["weight"]) for item in node["inputs"]])
+        return mix([(key, run(child)) for key, child in node["regions"].items()], run(node["default"]))
+
+    return run(recipe)
 
 
 # ---- helpers shared by the operators (public where other modules or tests need them) ------

@@ -9,22 +9,21 @@ Nodes:
 
 Region keys are template region names or `cells:` plus comma-separated 0-based cell ids;
 scales are numbered from 1 as on the command line. Entry URIs are kept as written, so relative
-paths resolve against the current folder. `evaluate` re-runs the operators on the entries the
-recipe names; the arrays come out bit-identical to the first evaluation.
+paths resolve against the current folder. `operators.evaluate` re-runs the operators on the
+entries a recipe names; the arrays come out bit-identical to the first evaluation.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-from app.engine.atomic import read_json
 from stats_library import registry
+from stats_library.atomic import read_json
 from stats_library.errors import StoreError
-from stats_library.statistics import StatisticsError, WrinkleStatistics
+from stats_library.statistics import StatisticsError
 
 OPERATOR_OPS = ("scale", "blend", "mix")
 CELLS_PREFIX = "cells:"
@@ -166,35 +165,7 @@ def _kind(value: Any) -> str:
         type(value), f"the number {value!r}" if isinstance(value, (int, float)) else type(value).__name__)
 
 
-# ---- evaluation -------------------------------------------------------------------------------
-
-
-def evaluate(recipe: dict[str, Any],
-             resolver: Callable[[str], WrinkleStatistics] = registry.get_entry) -> WrinkleStatistics:
-    """Re-run `recipe` against the library: every entry it names is read once through
-    `resolver` (all before any computing, so an unknown entry fails fast) and the operators
-    are applied again. The result's provenance equals the recipe."""
-    from stats_library import operators  # operators import this module for format_recipe
-
-    entries = {}
-    for uri in validate_recipe(recipe):
-        stats = resolver(uri)
-        if not isinstance(stats, WrinkleStatistics):
-            raise RecipeError(f"recipe entry '{uri}': the resolver returned {type(stats).__name__}, not statistics")
-        stats = dataclasses.replace(stats)
-        setattr(stats, registry.ENTRY_URI_ATTR, uri)
-        entries[uri] = stats
-
-    def run(node: dict[str, Any]) -> WrinkleStatistics:
-        if "entry" in node:
-            return entries[node["entry"]]
-        if node["op"] == "scale":
-            return operators.scale(run(node["input"]), node["factor"], node.get("regions"), node.get("scales"))
-        if node["op"] == "blend":
-            return operators.blend([(run(item["input"]), item["weight"]) for item in node["inputs"]])
-        return operators.mix([(key, run(child)) for key, child in node["regions"].items()], run(node["default"]))
-
-    return run(recipe)
+# ---- files ------------------------------------------------------------------------------------
 
 
 def load_recipe(path: str | Path) -> dict[str, Any]:

@@ -1,11 +1,12 @@
 """File helpers: atomic writes keep the target intact on failure and get ordinary modes."""
 
+import hashlib
 import os
 import stat
 
 import pytest
 
-from app.engine import atomic
+from stats_library import atomic
 
 
 def test_new_file_follows_the_umask_and_replacing_keeps_the_mode(tmp_path):
@@ -41,3 +42,11 @@ def test_read_json_errors_name_the_file(tmp_path):
     with pytest.raises(ValueError, match="missing.json: cannot read"):
         atomic.read_json(tmp_path / "missing.json")
     assert len(atomic.file_sha256(bad)) == 64
+
+
+def test_file_source_names_the_file_and_its_sha256(tmp_path):
+    example = tmp_path / "sub" / "face.png"
+    example.parent.mkdir()
+    example.write_bytes(b"\x89PNG not really")
+    assert atomic.file_source(example) == {"file": "face.png",
+                                           "sha256": hashlib.sha256(b"\x89PNG not really").hexdigest()}

@@ -238,13 +238,13 @@ def test_recipes_round_trip_and_re_evaluate_bit_exactly(library: str) -> None:
     mixed = operators.mix({"forehead": operators.blend([(eyes, 0.4), (hi, 0.6)]), "cells:2,3": b}, default=a)
     recipe = json.loads(json.dumps(mixed.provenance))
     assert recipes.validate_recipe(recipe) == [f"{library}#A", f"{library}#HI", f"{library}#B"]
-    again = recipes.evaluate(recipe)
+    again = operators.evaluate(recipe)
     for key in ("theta", "lines", "extent"):
         assert bits(getattr(again, key)) == bits(getattr(mixed, key)), key
     assert again.provenance == recipe
     registry.put_entry(f"{library}#M", mixed)
     stored = registry.get_entry(f"{library}#M")
-    assert stored.provenance == recipe and bits(recipes.evaluate(stored.provenance).theta) == bits(stored.theta)
+    assert stored.provenance == recipe and bits(operators.evaluate(stored.provenance).theta) == bits(stored.theta)
     assert operators.input_recipe(stored) == {"entry": f"{library}#M"}
 
 
@@ -267,7 +267,7 @@ def test_in_memory_inputs_are_recorded_but_not_re_evaluable(a: WrinkleStatistics
     out = operators.scale(a, 2.0)
     assert out.provenance["input"]["unstored"]["description"] == a.description
     with pytest.raises(RecipeError, match="never stored in a library"):
-        recipes.evaluate(out.provenance)
+        operators.evaluate(out.provenance)
 
 
 ENTRY = {"entry": "h5:lib.h5#A"}
@@ -297,14 +297,14 @@ def test_malformed_recipes_are_refused_clearly(recipe: object, fragment: str) ->
         recipes.validate_recipe(recipe)
     assert "\n" not in str(info.value)
     with pytest.raises(RecipeError):
-        recipes.evaluate(recipe)  # type: ignore[arg-type]
+        operators.evaluate(recipe)  # type: ignore[arg-type]
 
 
 def test_unknown_entry_fails_before_computing(library: str) -> None:
     recipe = {"op": "blend", "inputs": [{"weight": 1, "input": {"entry": f"{library}#A"}},
                                         {"weight": 1, "input": {"entry": f"{library}#nope"}}]}
     with pytest.raises(EntryNotFoundError, match="no entry 'nope'"):
-        recipes.evaluate(recipe)
+        operators.evaluate(recipe)
 
 
 # ---- command line -------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ the built-in `h5:` and `dir:` stores and a third store from a test distribution 
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import textwrap
 from pathlib import Path
@@ -127,7 +128,7 @@ def test_plugin_store_works_through_uris_operators_and_the_cli(mem_plugin: Path,
     mixed = operators.mix({"forehead": a}, default=operators.blend([(a, 0.5), (b, 0.5)]))
     assert recipes.validate_recipe(mixed.provenance) == [f"{mem}#A", f"{h5}#B"]
     registry.put_entry(f"{mem}#M", mixed)
-    again = recipes.evaluate(registry.get_entry(f"{mem}#M").provenance)
+    again = operators.evaluate(registry.get_entry(f"{mem}#M").provenance)
     assert again.theta.tobytes() == mixed.theta.tobytes()
 
     assert cli.main(["stats", "blend", f"{mem}#A:0.25", f"{h5}#B:0.75", "-o", f"{mem}#C"]) == 0
@@ -233,3 +234,23 @@ def test_directory_store_layout(tmp_path: Path) -> None:
     with pytest.raises(StoreError, match="is a file, not a statistics library folder"):
         DirectoryStore(tmp_path / "file").list()
     assert np.array_equal(registry.get_entry(f"dir:{tmp_path / 'lib'}#copy").theta, make_stats(1).theta)
+
+
+IMPORT_STORES = '''
+import os, sys
+os.environ.pop("NUMBA_CACHE_DIR", None)
+sys.path.insert(0, sys.argv[1])
+import stats_library.operators, stats_library.recipes, stats_library.registry
+import stats_library.stores.directory, stats_library.stores.hdf5
+loaded = sorted(name for name in sys.modules if name == "app" or name.startswith("app."))
+print(loaded, os.environ.get("NUMBA_CACHE_DIR"))
+'''
+
+
+def test_the_library_and_its_stores_load_without_the_application() -> None:
+    """The library sits below the application: importing it and its stores loads no `app`
+    module (the engine sets NUMBA_CACHE_DIR when imported, which a library must not do)."""
+    root = str(Path(__file__).resolve().parents[1])
+    done = subprocess.run([sys.executable, "-c", IMPORT_STORES, root], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["[]", "None"]

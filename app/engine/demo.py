@@ -211,7 +211,7 @@ def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
     displaced mesh and `report.json`; `preview.png` shows the head before and after.
     """
     from app.engine import imagefiles, previews, profiles
-    from app.engine.atomic import atomic_write_text
+    from stats_library.atomic import atomic_write_text
     from app.engine.facemaps import save_facemaps
     from app.engine.normalmaps import encode_normal_map
     from app.engine.pipeline import apply_strokes

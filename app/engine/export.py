@@ -28,8 +28,8 @@ from typing import Iterator
 import numpy as np
 
 from app.engine import conventions, imagefiles
-from app.engine.atomic import atomic_path
 from app.engine.normalmaps import encode_normal_map
+from stats_library.atomic import atomic_path
 
 CONVENTIONS = ("opengl", "directx")
 MESH_FORMATS = ("obj", "ply", "glb")

@@ -50,9 +50,8 @@ from scipy import ndimage
 
 from app.engine import conventions, normalmaps
 from app.engine import template as tpl
-from app.engine.atomic import atomic_path
 from app.engine.imagefiles import image_format, read_exr_header, read_image
-from app.engine.profiles import file_source
+from stats_library.atomic import atomic_path, file_source
 
 FORMAT = "wrinkle-facemaps"
 VERSION = 1

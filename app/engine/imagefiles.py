@@ -20,7 +20,7 @@ from typing import Mapping, Sequence
 import numba
 import numpy as np
 
-from app.engine.atomic import atomic_path
+from stats_library.atomic import atomic_path
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 EXR_MAGIC = b"\x76\x2f\x31\x01"

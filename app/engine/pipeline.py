@@ -14,8 +14,8 @@ from typing import Any, Callable
 import numpy as np
 
 from app.engine import export, height, synthesis
-from app.engine.atomic import atomic_write_text
 from app.engine.strokes import StrokeSet, strokes_placement, transfer_stroke_set
+from stats_library.atomic import atomic_write_text
 
 ProgressCallback = Callable[[float, str], None]
 

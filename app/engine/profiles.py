@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 from typing import Callable
 
 import numba
 import numpy as np
 
 from app.engine import conventions as cv
-from app.engine.atomic import file_sha256
 from app.engine.detail import iter_detail_maps
 from stats_library.statistics import WrinkleStatistics, profile_extent
 
@@ -436,11 +434,6 @@ def patch_statistics(normals: np.ndarray, mask: np.ndarray, cells: np.ndarray, c
         params=all_params, source=source or {}, description=description,
         provenance={"op": "extract", "source": (source or {}).get("file", "")}, noise_floor=noise_floor,
     )
-
-
-def file_source(path: str | Path) -> dict:
-    """`{"file", "sha256"}` of an example file, for an entry's `source`."""
-    return {"file": Path(path).name, "sha256": file_sha256(path)}
 
 
 def filled_profiles(theta: np.ndarray, lines: np.ndarray) -> np.ndarray:

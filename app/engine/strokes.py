@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from app.engine import conventions as cv
-from app.engine.atomic import atomic_write_text, read_json
+from stats_library.atomic import atomic_write_text, read_json
 
 STROKES_FORMAT = "wrinkle-strokes"
 STROKES_VERSION = 1

@@ -32,7 +32,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from app.engine.atomic import atomic_write_text
+from stats_library.atomic import atomic_write_text
 
 TEMPLATE_FORMAT = "wrinkle-template"
 TEMPLATE_VERSION = 1

@@ -17,7 +17,7 @@ from typing import Any
 
 from PySide6.QtCore import QStandardPaths
 
-from app.engine.atomic import atomic_write_text
+from stats_library.atomic import atomic_write_text
 from app.engine.strokes import StrokeError, StrokeSet
 from app.ui.loader import face_load_options
 

@@ -15,7 +15,7 @@ import numpy as np
 from PySide6.QtCore import QEventLoop, QTimer
 from PySide6.QtWidgets import QApplication
 
-from app.engine.atomic import atomic_path
+from stats_library.atomic import atomic_path
 from app.ui import synthetic
 
 READY_TIMEOUT_MS = 120_000

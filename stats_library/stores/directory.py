@@ -21,7 +21,7 @@ from typing import Any
 
 import h5py
 
-from app.engine.atomic import fsync_dir
+from stats_library.atomic import fsync_dir
 from stats_library.errors import EntryExistsError, EntryNotFoundError, StoreError
 from stats_library.stores import hdf5
 from stats_library.stores.hdf5 import ENTRIES, check_entry_name, exclusive_lock, open_library

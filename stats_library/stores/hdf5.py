@@ -30,7 +30,7 @@ from typing import Any, Callable, Iterator
 import h5py
 import numpy as np
 
-from app.engine.atomic import atomic_path
+from stats_library.atomic import atomic_path
 from stats_library.errors import EntryExistsError, EntryNotFoundError, StoreError
 from stats_library.stores import PathStore
 from stats_library.statistics import MASKED_REGION, StatisticsError, WrinkleStatistics

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from app.engine import template as tpl
-from app.engine.atomic import file_sha256
+from stats_library.atomic import file_sha256
 from app.ui.face_form import KINDS
 from app.ui.selftest import settle
 from stats_library import registry

@@ -8,7 +8,7 @@ import pytest
 from app.engine import demo, synthesis
 from app.ui.loader import demo_entry_uri
 from app.ui.selftest import settle
-from stats_library import operators, recipes, registry
+from stats_library import operators, registry
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -88,7 +88,7 @@ def test_saving_writes_an_entry_whose_recipe_re_evaluates_to_the_same_arrays(dra
     mixing.save_button.click()
     settle(20)
     saved = registry.get_entry(f"{store}#halfway")
-    again = recipes.evaluate(saved.provenance)
+    again = operators.evaluate(saved.provenance)
     assert np.array_equal(saved.theta, again.theta) and np.array_equal(saved.lines, again.lines)
     assert f"{store}#halfway" in window.library.entry_uris()
     assert window.session.stats_uri == f"{store}#halfway", "the preview on the face is now that entry"

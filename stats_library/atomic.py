@@ -1,4 +1,9 @@
-"""File helpers: atomic writes (write beside, flush, rename over) and checked JSON reads."""
+"""File helpers: atomic writes (write beside, flush, rename over), checked JSON reads and the
+provenance of a source file (name and SHA-256).
+
+The bottom of the house: the statistics library and the engine both use it; it imports
+nothing of either.
+"""
 
 from __future__ import annotations
 
@@ -92,3 +97,8 @@ def file_sha256(path: str | os.PathLike) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def file_source(path: str | Path) -> dict:
+    """`{"file", "sha256"}` of an example file, for an entry's `source`."""
+    return {"file": Path(path).name, "sha256": file_sha256(path)}
