@@ -110,14 +110,15 @@ def _statistics(spec: tuple[str, Any]):
 
 def extract_task(job: dict[str, Any]) -> Outcome:
     """Statistics of one example file stored as entry `job["entry"]` (as `wrinkles extract`)."""
-    from app.engine import facemaps, profiles
+    from app.engine import profiles
+    from app.engine.faces import load_face
     from stats_library.atomic import file_source
     from stats_library.registry import put_entry
 
     start = time.perf_counter()
     source = job["source"]
     try:
-        face = facemaps.load_face(source, job["landmarks"], **job["load"])
+        face = load_face(source, job["landmarks"], **job["load"])
         stats = profiles.extract_statistics(
             face.normals, face.mask, face.placement, source=file_source(source),
             description=f"extracted from {Path(source).name}", extra_params=face.params)
@@ -132,7 +133,7 @@ def extract_task(job: dict[str, Any]) -> Outcome:
 def apply_task(job: dict[str, Any]) -> Outcome:
     """One face through `pipeline.apply_strokes`, written into a temporary folder beside
     `job["output"]` and renamed into place (as `wrinkles apply`)."""
-    from app.engine.facemaps import load_face
+    from app.engine.faces import load_face
     from app.engine.pipeline import apply_strokes
     from app.engine.strokes import load_stroke_set
 

@@ -35,14 +35,14 @@ def _positive_size(text: str) -> int:
 
 def _load_example(args):
     """The face given on the command line as `FaceMaps` (§2, §12 FACE/SOURCE arguments)."""
-    from app.engine import facemaps
+    from app.engine.faces import load_face
 
     source = Path(args.source)
     if not source.is_file():
         raise UsageError(f"{source}: no such file")
     if args.displacement is not None and args.displacement <= 0:
         raise UsageError(f"--displacement must be positive, not {args.displacement}")
-    face = facemaps.load_face(source, args.landmarks, **_load_options(args))
+    face = load_face(source, args.landmarks, **_load_options(args))
     if face.approximate:
         print(f"{source.name}: note: maps from a photo are an APPROXIMATION (normals from shading, "
               "h = -k (I - G*I)); lighting, albedo and glasses leak in", file=sys.stderr)
@@ -327,7 +327,7 @@ def cmd_height(args) -> int:
 
 
 def _face(args, source: str, landmarks: str | None = None):
-    from app.engine.facemaps import load_face
+    from app.engine.faces import load_face
 
     return load_face(source, landmarks=landmarks, size=args.size, flip_green=getattr(args, "flip_green", False))
 

@@ -19,11 +19,12 @@ def _inputs(folder: Path):
     """FACES normal-map images of the demo example face, its statistics entry and the demo sketch."""
     from app.engine import demo, imagefiles, profiles, template
     from app.engine.normalmaps import encode_normal_map
+    from app.engine.placement import identity_placement
     from app.engine.strokes import save_stroke_set
     from stats_library.stores.hdf5 import HDF5Store
 
     normals, mask = demo.demo_normals(SIZE)
-    stats = profiles.extract_statistics(normals, mask, template.identity_placement(template.default_template()))
+    stats = profiles.extract_statistics(normals, mask, identity_placement(template.default_template()))
     HDF5Store(folder / "lib.h5").put("demo", stats)
     image = folder / "face_0.png"
     imagefiles.write_png16(image, encode_normal_map(normals))
@@ -44,7 +45,7 @@ def run(select: list[str]) -> Iterator[Figure]:
     except Exception as exc:  # the optional extra is absent: say so, measure nothing
         print(f"batch: skipped ({exc})")
         return
-    from app.engine.facemaps import load_face
+    from app.engine.faces import load_face
     from app.engine.pipeline import apply_strokes
     from app.engine.strokes import load_stroke_set
 

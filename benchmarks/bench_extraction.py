@@ -18,16 +18,18 @@ TARGETS = {1024: 3.0, 2048: 10.0}
 def example_face(size: int):
     """The Lee Perry-Smith displacement map when present, else the built-in demo face."""
     from app.engine import demo, normalmaps, template
+    from app.engine.landmarks import read_landmarks
+    from app.engine.placement import identity_placement, place_template
 
     disp = SHARED / "Infinite-Level_02_Disp_NoSmoothUV-4096.jpg"
     marks = Path(__file__).resolve().parents[1] / "tests" / "data" / "leeperrysmith_uv_landmarks.json"
     if disp.is_file() and marks.is_file():
         height = normalmaps.load_height_map(disp, size=size)
         normals = normalmaps.height_to_normals(height, 4.0 * size / 1024)
-        placement = template.place_template(template.default_template(), template.read_landmarks(marks))
+        placement = place_template(template.default_template(), read_landmarks(marks))
         return normals, np.ones((size, size), bool), placement, "Lee Perry-Smith displacement"
     normals, mask = demo.demo_normals(size)
-    return normals, mask, template.identity_placement(template.default_template()), "demo face"
+    return normals, mask, identity_placement(template.default_template()), "demo face"
 
 
 def run(select: list[str]) -> Iterator[Figure]:

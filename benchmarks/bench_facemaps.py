@@ -20,7 +20,7 @@ TRIANGLES = 1_000_000
 
 def rasterize_reference(uv: np.ndarray, faces: np.ndarray, attributes: np.ndarray, size: int,
                         depth: np.ndarray | None = None, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Plain NumPy version of `facemaps.rasterize` (same rules): maps, mask, triangle ids."""
+    """Plain NumPy version of `raster.rasterize` (same rules): maps, mask, triangle ids."""
     from app.engine import conventions
 
     row, col = conventions.uv_to_pixel(uv[:, 0], uv[:, 1], size)
@@ -55,11 +55,14 @@ def big_mesh(triangles: int = TRIANGLES):
     """The LPS bust subdivided to ≥ `triangles` over its ellipsoid UVs, else an icosphere."""
     import trimesh
 
-    from app.engine import facemaps, template
+    from app.engine.align import CANONICAL_LANDMARKS, align_mesh
+    from app.engine.ellipsoid import ellipsoid_coordinates, ellipsoid_uv, fit_ellipsoid, head_vertices, seam_faces
+    from app.engine.landmarks import LANDMARK_NAMES, read_landmarks
+    from app.engine.meshes import load_mesh, vertex_areas, vertex_normals
 
     glb = SHARED / "LeePerrySmith.glb"
     if glb.is_file() and MARKS.is_file():
-        mesh = facemaps.load_mesh(glb)
+        mesh = load_mesh(glb)
         label = "LeePerrySmith.glb subdivided"
     else:
         mesh = trimesh.creation.icosphere(subdivisions=7)
@@ -70,27 +73,27 @@ def big_mesh(triangles: int = TRIANGLES):
         vertices, faces = trimesh.remesh.subdivide(vertices, faces)
     mesh = trimesh.Trimesh(vertices, faces, process=False)
     if label == "icosphere":
-        marks = facemaps.CANONICAL_LANDMARKS
+        marks = CANONICAL_LANDMARKS
     else:
-        raw = template.read_landmarks(MARKS)
-        marks = np.stack([raw[n] for n in template.LANDMARK_NAMES])
-    aligned, _ = facemaps.align_mesh(vertices, marks)
-    head = facemaps.head_vertices(aligned)
-    centre, axes = facemaps.fit_ellipsoid(aligned[head], facemaps.vertex_areas(vertices, faces)[head])
-    lam, phi, radius = facemaps.ellipsoid_coordinates(aligned, centre, axes)
-    uv = facemaps.ellipsoid_uv(lam, phi)
-    attrs = np.concatenate([vertices, facemaps.vertex_normals(mesh)], axis=1)
-    return uv, faces, attrs, radius, facemaps.seam_faces(lam, faces), f"{label}, {len(faces):,} triangles"
+        raw = read_landmarks(MARKS)
+        marks = np.stack([raw[n] for n in LANDMARK_NAMES])
+    aligned, _ = align_mesh(vertices, marks)
+    head = head_vertices(aligned)
+    centre, axes = fit_ellipsoid(aligned[head], vertex_areas(vertices, faces)[head])
+    lam, phi, radius = ellipsoid_coordinates(aligned, centre, axes)
+    uv = ellipsoid_uv(lam, phi)
+    attrs = np.concatenate([vertices, vertex_normals(mesh)], axis=1)
+    return uv, faces, attrs, radius, seam_faces(lam, faces), f"{label}, {len(faces):,} triangles"
 
 
 def run(select: list[str]) -> Iterator[Figure]:
-    from app.engine import facemaps
+    from app.engine.raster import rasterize
 
     name = "facemaps_rasterize_2048"
     if not wanted(name, select):
         return
     uv, faces, attrs, depth, skip, label = big_mesh()
-    ours = median_time(lambda: facemaps.rasterize(uv, faces, attrs, 2048, depth, skip), repeat=3)
+    ours = median_time(lambda: rasterize(uv, faces, attrs, 2048, depth, skip), repeat=3)
     small = np.flatnonzero(~skip)[:: max(1, len(faces) // 20_000)]
     t0 = time.perf_counter()
     rasterize_reference(uv, faces[small], attrs, 2048, depth)

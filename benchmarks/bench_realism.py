@@ -50,12 +50,14 @@ def _lps_example():
 def _lps():
     """The Lee Perry-Smith example (displacement read as height, 4 px) and its placement, or None."""
     from app.engine import normalmaps, template
+    from app.engine.landmarks import read_landmarks
+    from app.engine.placement import place_template
 
     disp = SHARED / "Infinite-Level_02_Disp_NoSmoothUV-4096.jpg"
     if not (disp.is_file() and LPS_MARKS.is_file()):
         return None
     normals = normalmaps.height_to_normals(normalmaps.load_height_map(disp, size=SIZE), 4.0)
-    return normals, template.place_template(template.default_template(), template.read_landmarks(LPS_MARKS))
+    return normals, place_template(template.default_template(), read_landmarks(LPS_MARKS))
 
 
 def gaussian_profile(t: np.ndarray, depth: float, width: float) -> np.ndarray:
@@ -134,14 +136,16 @@ def pixel_rows(pixels: np.ndarray, size: int, groups: np.ndarray | None = None) 
 def furrows_with_pores() -> dict[str, float]:
     """Mean angle to the furrowed face of: nothing, the Gaussian, the plain mean, the statistics."""
     from app.engine import profiles, template
+    from app.engine.cells import dual_graph_weights
+    from app.engine.placement import identity_placement
     from app.engine.synthesis import Synthesizer, segment_rows
     from benchmarks.ground_truth import FurrowFace, normals_of
 
     face = FurrowFace(size=SIZE, pore_std=0.6)
     example, input_face = normals_of(face.height()), normals_of(face.pores())
     mask = np.ones((SIZE, SIZE), dtype=bool)
-    placement = template.identity_placement(template.default_template())
-    _, weights = template.dual_graph_weights(placement, SIZE)
+    placement = identity_placement(template.default_template())
+    _, weights = dual_graph_weights(placement, SIZE)
     inside = (weights > 0).any(axis=-1)
     lines = np.array([[c, 0.0, c, SIZE - 1.0, 1.0] for c in face.centres])
     rows = segment_rows(lines, np.arange(len(lines)))
@@ -321,9 +325,10 @@ def synthesis_figures(mode: str) -> dict[str, float]:
     from scipy.ndimage import map_coordinates
 
     from app.engine import conventions as cv
+    from app.engine.placement import identity_placement
     from app.engine.profiles import filled_profiles, profile_value
     from app.engine.synthesis import synthesize
-    from app.engine.template import default_template, identity_placement
+    from app.engine.template import default_template
     from benchmarks.ground_truth import flat_face as flat, line_stroke as line, pressure_for, slopes, uniform_statistics
 
     size = 512
@@ -395,8 +400,9 @@ def pores_effect() -> float:
 
 def _faces():
     from app.engine import demo, template
+    from app.engine.placement import identity_placement
 
-    yield "demo", *demo.demo_normals(SIZE), template.identity_placement(template.default_template())
+    yield "demo", *demo.demo_normals(SIZE), identity_placement(template.default_template())
     loaded = _lps()
     if loaded is not None:
         yield "leeperrysmith", loaded[0], np.ones((SIZE, SIZE), bool), loaded[1]

@@ -19,9 +19,10 @@ SKETCH_PX = (40.0, 250.0)
 
 def _setup(size: int):
     from app.engine import demo, profiles, template
+    from app.engine.placement import identity_placement
 
     normals, mask = demo.demo_normals(size)
-    placement = template.identity_placement(template.default_template())
+    placement = identity_placement(template.default_template())
     stats = profiles.extract_statistics(normals, mask, placement)
     return normals, mask, stats, placement
 

@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/ (the
 
 from app.engine import conventions as cv  # noqa: E402
 from app.engine import facemaps, previews, profiles, synthesis  # noqa: E402
+from app.engine.faces import load_face  # noqa: E402
 from app.engine.strokes import Stroke, StrokeSet, save_stroke_set  # noqa: E402
 
 DOCS = Path(__file__).resolve().parent
@@ -60,10 +61,10 @@ def aging_sketch() -> list[Stroke]:
 
 
 def load():
-    head = facemaps.load_face(DATA / "leeperrysmith" / "LeePerrySmith.glb", TESTS / "leeperrysmith_uv_landmarks.json",
-                              size=SIZE, flip_v=True)
-    photo = facemaps.load_face(DATA / "photo_gracehopper" / "grace_hopper.jpg", TESTS / "gracehopper_landmarks_uv.json",
-                               size=1024, photo=True)
+    head = load_face(DATA / "leeperrysmith" / "LeePerrySmith.glb", TESTS / "leeperrysmith_uv_landmarks.json",
+                     size=SIZE, flip_v=True)
+    photo = load_face(DATA / "photo_gracehopper" / "grace_hopper.jpg", TESTS / "gracehopper_landmarks_uv.json",
+                      size=1024, photo=True)
     stats = profiles.extract_statistics(photo.normals, photo.mask, photo.placement)
     return head, stats
 
@@ -128,7 +129,8 @@ def meeting_strokes() -> Path:
     magnification: this engine (`sum`) beside §5.2 literally (`paper`: the nearest stroke takes
     over, and its quaternion average over the six scales thins a stroke's tilt about sixfold,
     so it is shown at gain 6)."""
-    from app.engine.template import default_template, identity_placement
+    from app.engine.placement import identity_placement
+    from app.engine.template import default_template
     from benchmarks.ground_truth import uniform_statistics
 
     def line(sid, u0, v0, u1, v1, n=40):

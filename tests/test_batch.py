@@ -17,6 +17,7 @@ pytest.importorskip("distributed", reason="the 'batch' extra (dask[distributed])
 from app import batch, cli  # noqa: E402
 from app.engine import demo, imagefiles, profiles, template  # noqa: E402
 from app.engine.normalmaps import encode_normal_map  # noqa: E402
+from app.engine.placement import identity_placement  # noqa: E402
 from app.engine.strokes import save_stroke_set  # noqa: E402
 from stats_library.stores.hdf5 import HDF5Store  # noqa: E402
 from tests.conftest import REPO  # noqa: E402
@@ -48,7 +49,7 @@ def assets(tmp_path_factory):
         faces.append(path)
     shutil.copy(LANDMARKS, folder / f"face{SIZES[-1]}.landmarks.json")
     normals, mask = demo.demo_normals(128)
-    stats = profiles.extract_statistics(normals, mask, template.identity_placement(template.default_template()))
+    stats = profiles.extract_statistics(normals, mask, identity_placement(template.default_template()))
     HDF5Store(folder / "lib.h5").put("example", stats)
     save_stroke_set(demo.demo_stroke_set(), folder / "sketch.strokes.json")
     return {"folder": folder, "faces": faces, "stats": f"{folder / 'lib.h5'}#example",

@@ -110,8 +110,9 @@ def test_bad_input_one_clear_line_and_nothing_changed(example_files, tmp_path, c
     existing = HDF5Store(lib)
     normals, mask = demo.demo_normals(64)
     from app.engine import profiles, template
+    from app.engine.placement import identity_placement
 
-    existing.put("existing", profiles.extract_statistics(normals, mask, template.identity_placement(
+    existing.put("existing", profiles.extract_statistics(normals, mask, identity_placement(
         template.default_template())))
     (tmp_path / "notes.txt").write_text("not an image")
     (tmp_path / "fake.h5").write_text("not hdf5")
@@ -193,6 +194,9 @@ def test_apply_bad_input_changes_nothing(demo_assets, tmp_path, capsys):
 
 def test_strokes_transfer_between_faces(demo_assets, tmp_path):
     from app.engine import strokes, template
+    from app.engine.cells import uv_to_cell_coords
+    from app.engine.landmarks import read_landmarks
+    from app.engine.placement import identity_placement, place_template
 
     face_b = tmp_path / "face_b.png"
     normals, _ = demo.demo_normals(256)
@@ -204,11 +208,11 @@ def test_strokes_transfer_between_faces(demo_assets, tmp_path):
                      "-o", str(moved)]) == 0
     before = strokes.load_stroke_set(demo_assets / "demo.strokes.json")
     after = strokes.load_stroke_set(moved)
-    source = template.identity_placement(template.default_template())
-    target = template.place_template(template.default_template(), template.read_landmarks(marks))
+    source = identity_placement(template.default_template())
+    target = place_template(template.default_template(), read_landmarks(marks))
     for a, b in zip(before.strokes, after.strokes):
-        ca, ua, va = template.uv_to_cell_coords(source, a.points[:, :2])
-        cb, ub, vb = template.uv_to_cell_coords(target, b.points[:, :2])
+        ca, ua, va = uv_to_cell_coords(source, a.points[:, :2])
+        cb, ub, vb = uv_to_cell_coords(target, b.points[:, :2])
         assert np.array_equal(ca, cb)
         np.testing.assert_allclose(ua, ub, atol=1e-9)
         np.testing.assert_allclose(va, vb, atol=1e-9)

@@ -5,6 +5,8 @@ import numpy as np
 from app.engine import conventions as cv
 from app.engine import overlay as ov
 from app.engine import template
+from app.engine.cells import cell_index_map
+from app.engine.placement import identity_placement
 from app.engine.strokes import PressureCurve, Stroke
 
 
@@ -70,7 +72,7 @@ def test_overlay_removes_hidden_and_deleted_strokes_and_recolours_for_a_curve():
 
 
 def test_mirrored_strokes_are_drawn_on_both_sides():
-    placement = template.identity_placement(template.default_template())
+    placement = identity_placement(template.default_template())
     overlay = ov.StrokeOverlay(256, 6, placement)
     overlay.sync([_stroke(mirror=True)])
     alpha = overlay.image[..., 3]
@@ -82,7 +84,7 @@ def _tint_reference(placement, size: int, region_entries: dict, rows=None) -> np
     """`mix_tint` pixel by pixel (for `rows` only, if given; others stay clear): the colour of the
     pixel's region, or the border where a neighbour within `width` px (clamped to the image) lies in
     another region; masked and outside pixels clear."""
-    cells = template.cell_index_map(placement, size)
+    cells = cell_index_map(placement, size)
     names = placement.template.cell_regions()
     width = max(1, size // 512)
 
@@ -109,7 +111,7 @@ def _tint_reference(placement, size: int, region_entries: dict, rows=None) -> np
 
 def test_mix_tint_matches_a_pixel_by_pixel_reference():
     t = template.default_template()
-    p = template.identity_placement(t)
+    p = identity_placement(t)
     choices = {"forehead": 1, "cheek_L": 0, "chin": 9, "neck": 1}
     img = ov.mix_tint(p, 96, choices)
     assert img.dtype == np.uint8 and img.shape == (96, 96, 4)
@@ -120,10 +122,10 @@ def test_mix_tint_matches_a_pixel_by_pixel_reference():
 
 def test_mix_tint_at_full_size_keeps_masked_cells_clear_and_draws_wider_borders():
     t = template.default_template()
-    p = template.identity_placement(t)
+    p = identity_placement(t)
     size, choices = 1024, {"forehead": 2}
     img = ov.mix_tint(p, size, choices)
-    names = np.array(t.cell_regions() + ["outside"])[template.cell_index_map(p, size)]
+    names = np.array(t.cell_regions() + ["outside"])[cell_index_map(p, size)]
     assert not img[(names == template.MASKED_CELL) | (names == "outside"), 3].any()
     inner = (img[..., 3] > 0) & np.any(img != np.array(ov.BORDER_TINT, np.uint8), axis=-1)
     assert np.all(img[inner & (names == "forehead")] == (*ov.entry_color(2), ov.ENTRY_ALPHA))

@@ -305,9 +305,10 @@ def test_empty_direction_bins_are_filled_from_neighbours():
 def test_demo_face_forehead_lines_are_traced_vertically():
     """Horizontal forehead furrows give cross-sections along ±y: bins 2 and 6 dominate."""
     from app.engine import demo, template
+    from app.engine.placement import identity_placement
 
     normals, mask = demo.demo_normals(512)
-    stats = profiles.extract_statistics(normals, mask, template.identity_placement(template.default_template()))
+    stats = profiles.extract_statistics(normals, mask, identity_placement(template.default_template()))
     forehead = [i for i, r in enumerate(stats.cell_regions) if r == "forehead"]
     per_bin = stats.lines[1, forehead].sum(axis=0)
     assert per_bin[[2, 6]].sum() > 2 * per_bin[[0, 4]].sum()

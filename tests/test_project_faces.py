@@ -1,5 +1,5 @@
 """Face references of projects: the optional load options (`texture`, `displacement`, `uv`,
-`flip_v`, `flip_green`) reach `facemaps.load_face`, round-trip through a project file, and a
+`flip_v`, `flip_green`) reach `faces.load_face`, round-trip through a project file, and a
 value of the wrong kind is refused with one message naming the file and the key."""
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ import pytest
 
 from app.engine import profiles
 from app.engine import template as tpl
+from app.engine.landmarks import read_landmarks
+from app.engine.placement import place_template, placement_to_dict
 from app.ui import project as pj
 from app.ui.loader import face_load_options, load_assets
 from stats_library import registry
@@ -42,9 +44,9 @@ def test_lps_with_its_displacement_texture_loads_through_load_assets(shared_data
            "texture": str(folder / DISP), "displacement": 0.75, "flip_v": True}
     plain = {k: v for k, v in ref.items() if k not in ("texture", "displacement")}
     # a small statistics entry of our own, so the test needs no demo cache
-    from app.engine import facemaps
+    from app.engine.faces import load_face
 
-    small = facemaps.load_face(ref["path"], LPS_UV, size=64, flip_v=True)
+    small = load_face(ref["path"], LPS_UV, size=64, flip_v=True)
     uri = f"dir:{tmp_path / 'lib'}#lps64"
     registry.put_entry(uri, profiles.extract_statistics(small.normals, small.mask, small.placement))
     steps = []
@@ -54,7 +56,7 @@ def test_lps_with_its_displacement_texture_loads_through_load_assets(shared_data
     assert face.kind == "mesh-own-uv" and face.size == 64
     assert face.params["texture"] == DISP and face.params["displacement_strength_px"] == pytest.approx(0.75)
     assert face.params["flip_v"] is True and f"with {DISP}" in steps[0]
-    marks = tpl.read_landmarks(LPS_UV)
+    marks = read_landmarks(LPS_UV)
     for name, p in marks.items():
         np.testing.assert_allclose(face.landmarks_uv[name], p)  # flip_v reached the mesh: UVs match the file's
     untextured = load_assets(plain, uri, lambda f, m: None)[0].face
@@ -101,7 +103,7 @@ def test_relative_face_paths_are_read_relative_to_the_project_folder(tmp_path):
 
 def test_inline_landmarks_and_placement_are_checked_when_the_project_is_read(tmp_path):
     marks = {n: [float(p[0]), float(p[1])] for n, p in tpl.default_template().anchors.items()}
-    placement = tpl.placement_to_dict(tpl.place_template(tpl.default_template(), marks))
+    placement = placement_to_dict(place_template(tpl.default_template(), marks))
     good = tmp_path / "good.wrinkles"
     pj.save_project(good, _document({"path": "/faces/f.png", "landmarks": marks, "placement": placement}))
     doc, _ = pj.read_project(good)

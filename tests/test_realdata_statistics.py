@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from app.engine import normalmaps, profiles, template
+from app.engine.landmarks import read_landmarks
+from app.engine.placement import place_template
 from tests.conftest import REPO
 
 LANDMARKS = REPO / "tests" / "data" / "leeperrysmith_uv_landmarks.json"
@@ -14,7 +16,7 @@ STRENGTH_AT_1024 = 4.0
 def _extract(shared_data, size):
     height = normalmaps.load_height_map(shared_data / DISPLACEMENT, size=size)
     normals = normalmaps.height_to_normals(height, STRENGTH_AT_1024 * size / 1024)
-    placement = template.place_template(template.default_template(), template.read_landmarks(LANDMARKS))
+    placement = place_template(template.default_template(), read_landmarks(LANDMARKS))
     return profiles.extract_statistics(normals, np.ones((size, size), bool), placement)
 
 

@@ -65,6 +65,7 @@ def test_bad_smoothing_is_refused():
 
 def test_polyline_distance_and_eraser_hits():
     from app.engine import template
+    from app.engine.placement import identity_placement
     from app.engine.strokes import Stroke, polyline_distance, strokes_near
 
     line = np.array([[0.3, 0.5], [0.4, 0.5]])
@@ -75,5 +76,5 @@ def test_polyline_distance_and_eraser_hits():
     b = Stroke(np.array([[0.3, 0.7, 0.5], [0.4, 0.7, 0.5]]), id="b", brush={"mirror": True})
     assert strokes_near([a, b], (0.35, 0.505), 0.01) == ["a"]
     assert strokes_near([a, b], (0.5, 0.5), 0.01) == []
-    placement = template.identity_placement(template.default_template())
+    placement = identity_placement(template.default_template())
     assert strokes_near([a, b], (0.65, 0.7), 0.01, placement) == ["b"]

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from app.engine import strokes, template
+from app.engine.cells import uv_to_cell_coords
+from app.engine.placement import Placement, identity_placement, placement_to_dict
 from app.engine.strokes import PressureCurve, Stroke, StrokeError, StrokeSet
 
 
@@ -79,22 +81,22 @@ def test_resample_and_simplify_keep_the_curve():
 
 
 def _perturbed_placement(seed):
-    base = template.identity_placement(template.default_template())
+    base = identity_placement(template.default_template())
     rng = np.random.default_rng(seed)
-    return template.Placement(base.template, base.vertices + rng.normal(0, 0.004, base.vertices.shape))
+    return Placement(base.template, base.vertices + rng.normal(0, 0.004, base.vertices.shape))
 
 
 def test_transfer_lands_in_the_same_cells_at_the_same_coordinates():
-    source = template.identity_placement(template.default_template())
+    source = identity_placement(template.default_template())
     target = _perturbed_placement(3)
     rng = np.random.default_rng(5)
     pts = np.column_stack([rng.uniform(0.3, 0.7, 50), rng.uniform(0.35, 0.9, 50), rng.uniform(0, 1, 50)])
-    drawn = StrokeSet([Stroke(pts[:25], id="a"), Stroke(pts[25:], id="b")], template.placement_to_dict(source))
+    drawn = StrokeSet([Stroke(pts[:25], id="a"), Stroke(pts[25:], id="b")], placement_to_dict(source))
     moved = strokes.transfer_stroke_set(drawn, source, target)
-    assert moved.template["vertices"] == template.placement_to_dict(target)["vertices"]
+    assert moved.template["vertices"] == placement_to_dict(target)["vertices"]
     for before, after in zip(drawn.strokes, moved.strokes):
-        c0, a0, b0 = template.uv_to_cell_coords(source, before.points[:, :2])
-        c1, a1, b1 = template.uv_to_cell_coords(target, after.points[:, :2])
+        c0, a0, b0 = uv_to_cell_coords(source, before.points[:, :2])
+        c1, a1, b1 = uv_to_cell_coords(target, after.points[:, :2])
         assert np.array_equal(c0, c1)
         np.testing.assert_allclose(a0, a1, atol=1e-9)
         np.testing.assert_allclose(b0, b1, atol=1e-9)

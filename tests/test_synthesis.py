@@ -9,6 +9,8 @@ import pytest
 
 from app.engine import conventions as cv
 from app.engine import synthesis, template
+from app.engine.cells import dual_graph_weights
+from app.engine.placement import identity_placement
 from app.engine.strokes import Stroke, scale_weights
 from benchmarks.ground_truth import flat_face as flat, line_stroke, pressure_for, slopes, uniform_statistics
 from stats_library.statistics import WrinkleStatistics, profile_extent
@@ -44,7 +46,7 @@ def make_stats(resolution=128, radius=40, per_bin=None, seed=None, sigmas=None, 
                              cell_regions=regions)
 
 
-PLACEMENT = template.identity_placement(template.default_template())
+PLACEMENT = identity_placement(template.default_template())
 
 
 # ---- plain reference --------------------------------------------------------------
@@ -135,7 +137,7 @@ def reference(normals, mask, stats, strokes, mode="sum", gain=1.0):
         expect = np.concatenate([rows[s] for rows in own])
         np.testing.assert_allclose(engine.segment_table(s)[:, :synthesis.GROUP], expect[:, :synthesis.GROUP],
                                    rtol=0, atol=1e-12)
-    ids, weights = template.dual_graph_weights(PLACEMENT, size)
+    ids, weights = dual_graph_weights(PLACEMENT, size)
     profiles = filled_profiles(stats.theta, stats.lines)
     valid = valid_cells(stats.lines, stats.masked_cells)
     ratio = stats.resolution / size

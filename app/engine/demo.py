@@ -168,7 +168,7 @@ def _anchors() -> dict[str, np.ndarray]:
 
 def demo_face(size: int = cv.DEFAULT_SIZE):
     """Face maps of the demo head on its own UVs, landmarks = the template anchors."""
-    from app.engine.facemaps import mesh_maps
+    from app.engine.faces import mesh_maps
 
     maps = mesh_maps(demo_head_mesh(), _anchors(), size, uv_mode="own", source="built-in demo head")
     maps.source = {"file": "built-in demo head", "sha256": ""}
@@ -211,12 +211,13 @@ def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
     displaced mesh and `report.json`; `preview.png` shows the head before and after.
     """
     from app.engine import imagefiles, previews, profiles
-    from stats_library.atomic import atomic_write_text
     from app.engine.facemaps import save_facemaps
     from app.engine.normalmaps import encode_normal_map
     from app.engine.pipeline import apply_strokes
+    from app.engine.placement import identity_placement
     from app.engine.strokes import save_stroke_set
-    from app.engine.template import default_template, identity_placement
+    from app.engine.template import default_template
+    from stats_library.atomic import atomic_write_text
     from stats_library.stores.hdf5 import HDF5Store
 
     out_dir = Path(out_dir)

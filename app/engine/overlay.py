@@ -12,6 +12,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from app.engine.cells import cell_index_map
 from app.engine.strokes import (
     IDENTITY_CURVE,
     PressureCurve,
@@ -20,7 +21,7 @@ from app.engine.strokes import (
     mirror_points,
     stroke_pixels,
 )
-from app.engine.template import MASKED_CELL, cell_index_map
+from app.engine.template import MASKED_CELL
 
 RAMP = np.array([[1.00, 0.93, 0.55], [1.00, 0.62, 0.22], [0.86, 0.24, 0.20], [0.55, 0.05, 0.32]])
 """Colours at evenly spaced continuous scales from 1 to m."""

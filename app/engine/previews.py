@@ -102,7 +102,7 @@ def render_face(maps, normals: np.ndarray, size: int = 768, zoom: float = 1.0, p
                 target: np.ndarray | None = None) -> np.ndarray:
     """The mesh of face maps rendered headless with a tangent-space normal map (uint8 RGB).
 
-    Orthographic, looking at the face (`facemaps.face_view`) with the eyes-to-chin direction
+    Orthographic, looking at the face (`views.face_view`) with the eyes-to-chin direction
     down; `zoom` > 1 magnifies, `pan` moves the view centre by fractions of the face height
     (right, up), or `target` (a point on the mesh) is put in the middle. `light` is a
     direction in the view's frame (x right, y up, z towards the viewer): the default comes from
@@ -110,15 +110,17 @@ def render_face(maps, normals: np.ndarray, size: int = 768, zoom: float = 1.0, p
     the mesh's own normals.
     """
     from app.engine import facemaps
+    from app.engine.raster import rasterize
+    from app.engine.views import face_view
 
     mesh = maps.mesh
-    centre, forward, height, _ = facemaps.face_view(maps)
+    centre, forward, height, _ = face_view(maps)
     up = np.array([0.0, 1.0, 0.0])
     if maps.landmarks_uv is not None and maps.positions is not None:
-        from app.engine import template as tpl
+        from app.engine.landmarks import LANDMARK_NAMES
 
-        points = facemaps.surface_points(maps, np.stack([maps.landmarks_uv[n] for n in tpl.LANDMARK_NAMES]))
-        marks = dict(zip(tpl.LANDMARK_NAMES, points))
+        points = facemaps.surface_points(maps, np.stack([maps.landmarks_uv[n] for n in LANDMARK_NAMES]))
+        marks = dict(zip(LANDMARK_NAMES, points))
         eyes = 0.25 * (marks["eye_outer_L"] + marks["eye_inner_L"] + marks["eye_inner_R"] + marks["eye_outer_R"])
         if not np.isnan(eyes).any():
             up = eyes - marks["chin"]
@@ -133,7 +135,7 @@ def render_face(maps, normals: np.ndarray, size: int = 768, zoom: float = 1.0, p
     rel = mesh.vertices - origin
     screen = np.column_stack([0.5 + (rel @ right) / (2 * half), 0.5 + (rel @ up) / (2 * half)])
     attributes = np.column_stack([mesh.uv, mesh.vertex_normals])
-    values, covered = facemaps.rasterize(screen, mesh.faces, attributes, size, depth=rel @ forward)
+    values, covered = rasterize(screen, mesh.faces, attributes, size, depth=rel @ forward)
     uv = values[covered][:, :2].astype(np.float64)
     own = values[covered][:, 2:5].astype(np.float64)
     inside = np.all((uv >= 0.0) & (uv <= 1.0), axis=1)

@@ -596,7 +596,7 @@ def polar_image(stats, s: int, cell: int, n: int = 129) -> tuple[np.ndarray, np.
 
 def extraction_cells(placement, size: int) -> np.ndarray:
     """Template cell of each pixel for extraction: −1 outside the template and in masked cells."""
-    from app.engine.template import cell_index_map
+    from app.engine.cells import cell_index_map
 
     cells = cell_index_map(placement, size)
     masked = np.asarray(placement.template.masked, dtype=bool).ravel()

@@ -457,7 +457,7 @@ def _chord_fits(xy, values, a, b, tol_px, tol_value) -> bool:
 
 def transfer_points(points_uv: np.ndarray, source, target) -> np.ndarray:
     """UV points drawn on placement `source` mapped to the same template cell coordinates of `target`."""
-    from app.engine.template import cell_coords_to_uv, uv_to_cell_coords
+    from app.engine.cells import cell_coords_to_uv, uv_to_cell_coords
 
     if source.template.id != target.template.id:
         raise StrokeError(f"cannot transfer strokes between templates '{source.template.id}' and "
@@ -468,7 +468,7 @@ def transfer_points(points_uv: np.ndarray, source, target) -> np.ndarray:
 
 def mirror_points(points_uv: np.ndarray, placement) -> np.ndarray:
     """UV points mirrored about the face's midline: cell (r, c) at (a, b) → (r, cols−1−c) at (1−a, b)."""
-    from app.engine.template import cell_coords_to_uv, uv_to_cell_coords
+    from app.engine.cells import cell_coords_to_uv, uv_to_cell_coords
 
     cols = placement.template.cols
     cell, a, b = uv_to_cell_coords(placement, points_uv)
@@ -478,7 +478,7 @@ def mirror_points(points_uv: np.ndarray, placement) -> np.ndarray:
 
 def transfer_stroke_set(stroke_set: StrokeSet, source, target) -> StrokeSet:
     """A stroke set drawn on placement `source` re-targeted to placement `target`."""
-    from app.engine.template import placement_to_dict
+    from app.engine.placement import placement_to_dict
 
     moved = []
     for stroke in stroke_set.strokes:
@@ -489,7 +489,8 @@ def transfer_stroke_set(stroke_set: StrokeSet, source, target) -> StrokeSet:
 
 def strokes_placement(stroke_set: StrokeSet, template=None):
     """The placement a stroke set was drawn on (the template's default placement when absent)."""
-    from app.engine.template import default_template, identity_placement, placement_from_dict
+    from app.engine.placement import identity_placement, placement_from_dict
+    from app.engine.template import default_template
 
     template = template or default_template()
     if stroke_set.template is None or "vertices" not in stroke_set.template:

@@ -914,7 +914,7 @@ class Synthesizer:
     def __init__(self, normals: np.ndarray, mask: np.ndarray, stats: WrinkleStatistics, placement,
                  mode: str = "sum", gain: float = 1.0, curve: PressureCurve = IDENTITY_CURVE,
                  dual_weights: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-        from app.engine.template import dual_graph_weights
+        from app.engine.cells import dual_graph_weights
 
         if mode not in MODES:
             raise ValueError(f"unknown synthesis mode '{mode}' (use {' or '.join(MODES)})")

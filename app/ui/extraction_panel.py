@@ -38,7 +38,11 @@ from PySide6.QtWidgets import (
 
 from app.engine import conventions as cv
 from app.engine import facemaps, previews, profiles
-from app.engine import template as tpl
+from app.engine.faces import is_grey_image, load_face, source_landmarks
+from app.engine.landmarks import LANDMARK_NAMES, write_landmarks
+from app.engine.meshes import load_mesh, mesh_uv
+from app.engine.placement import load_placement, placement_to_dict, save_placement
+from app.engine.views import face_view, surface_frames, surface_mesh, surface_view, vertex_coverage, vertex_frames
 from app.ui.face_form import MESH, FaceSourceForm
 from app.ui.job_bar import JobBar
 from app.ui.loader import env_flag, face_load_options
@@ -198,7 +202,7 @@ class ExtractionPanel(QWidget):
         self.mark_choice.setToolTip("The landmark the next click sets (Pick landmarks tool)")
         self.mark_choice.setSizeAdjustPolicy(QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon)
         self.mark_choice.setMinimumContentsLength(12)
-        for name in tpl.LANDMARK_NAMES:
+        for name in LANDMARK_NAMES:
             self.mark_choice.addItem(name, name)
         self.mark_choice.currentIndexChanged.connect(self._mark_chosen)
         second = QHBoxLayout()
@@ -267,12 +271,12 @@ class ExtractionPanel(QWidget):
         def work(say: Say):
             say(0.1, f"loading {Path(path).name}")
             if bare_ok:  # a mesh without UVs (or to go over the ellipsoid) and no landmarks yet
-                mesh = facemaps.load_mesh(path)
-                if options.get("uv") == "ellipsoid" or facemaps.mesh_uv(mesh) is None:
-                    return facemaps.surface_mesh(mesh)
-            if options.get("texture") and facemaps.is_grey_image(options["texture"]):
+                mesh = load_mesh(path)
+                if options.get("uv") == "ellipsoid" or mesh_uv(mesh) is None:
+                    return surface_mesh(mesh)
+            if options.get("texture") and is_grey_image(options["texture"]):
                 options["displacement"] = strength  # a grey texture is a displacement map
-            return facemaps.load_face(path, marks, **options)
+            return load_face(path, marks, **options)
 
         editing = self.face is not None or self.editor.surface is not None
         done = self.editor.reparametrized if landmarks and editing else self._loaded
@@ -377,7 +381,7 @@ class ExtractionPanel(QWidget):
             self.error.emit("Save landmarks", "load a source face first")
             return False
         try:
-            tpl.write_landmarks(path, facemaps.source_landmarks(self.face, self.editor.marks))
+            write_landmarks(path, source_landmarks(self.face, self.editor.marks))
         except (ValueError, OSError) as exc:
             self.error.emit("Save landmarks", f"{Path(path).name}: {exc}")
             return False
@@ -391,7 +395,7 @@ class ExtractionPanel(QWidget):
             self.error.emit("Save placement", "load a source face first")
             return False
         try:
-            tpl.save_placement(self.face.placement, path)
+            save_placement(self.face.placement, path)
         except (ValueError, OSError) as exc:
             self.error.emit("Save placement", f"{Path(path).name}: {exc}")
             return False
@@ -404,7 +408,7 @@ class ExtractionPanel(QWidget):
             self.error.emit("Load placement", "load a source face first")
             return False
         try:
-            placement = tpl.load_placement(path, self.face.placement.template)
+            placement = load_placement(path, self.face.placement.template)
         except (ValueError, OSError) as exc:
             self.error.emit("Load placement", str(exc) if Path(path).name in str(exc) else f"{Path(path).name}: {exc}")
             return False
@@ -436,9 +440,9 @@ class ExtractionPanel(QWidget):
         ref["size"] = face.size
         if not self.editor.missing:
             ref["landmarks"] = {n: [float(x) for x in p]
-                                for n, p in facemaps.source_landmarks(face, self.editor.marks).items()}
+                                for n, p in source_landmarks(face, self.editor.marks).items()}
         if face.placement.fit_info.get("edited") or face.placement.fit_info.get("method") == "loaded":
-            ref["placement"] = tpl.placement_to_dict(face.placement)
+            ref["placement"] = placement_to_dict(face.placement)
         return ref
 
     def draw_here(self) -> bool:
@@ -481,11 +485,11 @@ class ExtractionPanel(QWidget):
         self._shown = face
         if face is None:
             mesh = self.editor.surface
-            self.view3d.set_mesh(mesh.vertices, mesh.faces, mesh.uv, *facemaps.surface_frames(mesh),
+            self.view3d.set_mesh(mesh.vertices, mesh.faces, mesh.uv, *surface_frames(mesh),
                                  coverage=np.zeros(len(mesh.vertices)))  # no maps yet: points, not UVs
             self.view3d.set_maps(FLAT_MAP, FLAT_MAP)
             if frame:
-                self.view3d.frame_face(*facemaps.surface_view(mesh))
+                self.view3d.frame_face(*surface_view(mesh))
             self.view_buttons.button(1).setEnabled(True)
             self.view_buttons.button(0).setEnabled(False)
             self.show_view("3d")
@@ -493,12 +497,12 @@ class ExtractionPanel(QWidget):
         self.view.set_map(face.normals)
         self.view.notice.setText("approximate face (photo)" if face.approximate else "")
         if face.mesh is not None:
-            coverage = facemaps.vertex_coverage(face)
+            coverage = vertex_coverage(face)
             self.view3d.set_mesh(face.mesh.vertices, face.mesh.faces, face.mesh.uv,
-                                 *facemaps.vertex_frames(face, coverage), coverage=coverage)
+                                 *vertex_frames(face, coverage), coverage=coverage)
             self.view3d.set_maps(face.normals, face.normals)
             if frame:
-                self.view3d.frame_face(*facemaps.face_view(face))
+                self.view3d.frame_face(*face_view(face))
         self.view_buttons.button(0).setEnabled(True)
         self.view_buttons.button(1).setEnabled(face.mesh is not None)
 
@@ -508,7 +512,7 @@ class ExtractionPanel(QWidget):
         self._show_maps(None, frame=True)
         self.set_tool("landmarks")
         self.info.setText(f"bare mesh · {len(mesh.vertices)} vertices · no UVs or landmarks yet")
-        self._say(f"no UVs or landmarks: click the eight landmarks on the mesh, {tpl.LANDMARK_NAMES[0]} first "
+        self._say(f"no UVs or landmarks: click the eight landmarks on the mesh, {LANDMARK_NAMES[0]} first "
                   "(right-drag orbits)")
 
     def show_view(self, which: str) -> None:
@@ -542,16 +546,16 @@ class ExtractionPanel(QWidget):
 
     def _update_marks(self) -> None:
         self.mark_choice.blockSignals(True)
-        for row, name in enumerate(tpl.LANDMARK_NAMES):
+        for row, name in enumerate(LANDMARK_NAMES):
             point = self.editor.marks.get(name)
             coords = "" if point is None else ", ".join(f"{x:.3f}" for x in point)
             self.mark_choice.setItemText(row, f"✓ {name}  ({coords})" if point is not None else f"○ {name}  not set")
-        self.mark_choice.setCurrentIndex(tpl.LANDMARK_NAMES.index(self.editor.selected))
+        self.mark_choice.setCurrentIndex(LANDMARK_NAMES.index(self.editor.selected))
         self.mark_choice.blockSignals(False)
 
     def _mark_chosen(self, row: int) -> None:
         if row >= 0:
-            self.editor.select(tpl.LANDMARK_NAMES[row])
+            self.editor.select(LANDMARK_NAMES[row])
 
     def _reparametrize(self, points: dict) -> None:
         self._say("re-parametrizing the mesh over the ellipsoid fitted to the landmarks")

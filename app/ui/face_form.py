@@ -27,7 +27,8 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.engine import facemaps
+from app.engine.faces import guess_image_kind, is_grey_image
+from app.engine.meshes import MESH_SUFFIXES
 
 KINDS = ("Normal map", "Displacement image", "Mesh", "Photo (approximate)")
 NORMAL_MAP, DISPLACEMENT, MESH, PHOTO = KINDS
@@ -133,7 +134,7 @@ class FaceSourceForm(QWidget):
     def texture_strength(self) -> float | None:
         """The strength for a grey mesh texture (a displacement map), if the texture is one."""
         ref = self.face_ref()
-        if "texture" in ref and Path(ref["texture"]).is_file() and facemaps.is_grey_image(ref["texture"]):
+        if "texture" in ref and Path(ref["texture"]).is_file() and is_grey_image(ref["texture"]):
             return float(self.strength.value())
         return None
 
@@ -148,10 +149,10 @@ class FaceSourceForm(QWidget):
         """Preset the kind for a newly chosen file: meshes by their suffix, images by a look at
         their colours (`facemaps.guess_image_kind`); the user can change it."""
         path = Path(text.strip())
-        if path.suffix.lower() in facemaps.MESH_SUFFIXES:
+        if path.suffix.lower() in MESH_SUFFIXES:
             self.kind.setCurrentText(MESH)
         elif path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
-            self.kind.setCurrentText(IMAGE_KINDS[facemaps.guess_image_kind(path)])
+            self.kind.setCurrentText(IMAGE_KINDS[guess_image_kind(path)])
 
     def _browse_source(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Face", "", FACE_FILTER)

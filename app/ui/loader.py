@@ -73,6 +73,7 @@ def demo_entry_uri(size: int = DEMO_SIZE) -> str:
 
 def _demo_stats(size: int, say: Callable[[float, str], None]):
     from app.engine import demo, profiles, template
+    from app.engine.placement import identity_placement
     from stats_library.stores.hdf5 import HDF5Store
 
     store = HDF5Store(demo_store_path(size))
@@ -82,7 +83,7 @@ def _demo_stats(size: int, say: Callable[[float, str], None]):
         pass
     say(0.4, "extracting the default wrinkle statistics (first start only)")
     normals, mask = demo.demo_normals(size)
-    stats = profiles.extract_statistics(normals, mask, template.identity_placement(template.default_template()),
+    stats = profiles.extract_statistics(normals, mask, identity_placement(template.default_template()),
                                         source={"file": "built-in demo example face", "sha256": ""},
                                         description="procedural demo example face")
     return stats, store
@@ -105,13 +106,13 @@ def face_load_options(face_ref: dict[str, Any], source: str = "face") -> dict[st
         raise bad("texture", "a file path")
     marks = face_ref.get("landmarks")
     if isinstance(marks, dict):
-        from app.engine.template import validate_landmarks
+        from app.engine.landmarks import validate_landmarks
 
         validate_landmarks(marks, source=f"{source}: face \"landmarks\"")
     elif marks is not None and not isinstance(marks, str):
         raise bad("landmarks", "a file path or {name: point}")
     if face_ref.get("placement") is not None:
-        from app.engine.template import placement_from_dict
+        from app.engine.placement import placement_from_dict
 
         placement_from_dict(face_ref["placement"], source=f"{source}: face \"placement\"")
     size = face_ref.get("size")
@@ -144,6 +145,8 @@ def load_assets(face_ref: Any, stats_ref: str,
     "flip_v", "flip_green"}`, see `face_load_options`) and statistics (`"demo"` or `STORE#NAME`),
     plus the demo-cache writes still to do (run them after the UI has what it needs)."""
     from app.engine import demo, facemaps, strokes, synthesis
+    from app.engine.faces import load_face
+    from app.engine.views import vertex_coverage, vertex_frames
     from stats_library import registry
 
     face_cache = stats_store = None
@@ -153,9 +156,9 @@ def load_assets(face_ref: Any, stats_ref: str,
         name = Path(face_ref["path"]).name
         options = face_load_options(face_ref, name)
         say(0.05, f"loading {name}" + (f" with {Path(options['texture']).name}" if "texture" in options else ""))
-        face = facemaps.load_face(face_ref["path"], face_ref.get("landmarks"), **options)
+        face = load_face(face_ref["path"], face_ref.get("landmarks"), **options)
         if face_ref.get("placement") is not None:  # placed by hand (dragged vertices)
-            from app.engine.template import placement_from_dict
+            from app.engine.placement import placement_from_dict
 
             face = dataclasses.replace(face, placement=placement_from_dict(face_ref["placement"], source=name))
     say(0.35, "statistics")
@@ -164,8 +167,8 @@ def load_assets(face_ref: Any, stats_ref: str,
     else:
         stats = registry.get_entry(stats_ref)
     say(0.8, "preparing synthesis")
-    coverage = facemaps.vertex_coverage(face) if face.mesh is not None else None
-    normal, tangent_u, tangent_v = (facemaps.vertex_frames(face, coverage) if face.mesh is not None
+    coverage = vertex_coverage(face) if face.mesh is not None else None
+    normal, tangent_u, tangent_v = (vertex_frames(face, coverage) if face.mesh is not None
                                     else (None, None, None))
     warm = synthesis.Synthesizer(face.normals[:64, :64], face.mask[:64, :64], stats, face.placement)
     warm.replace(strokes.Stroke(np.array([[0.5, 0.5, 0.5], [0.55, 0.5, 0.6]]), id="warm-up"))

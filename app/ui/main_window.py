@@ -30,10 +30,10 @@ from PySide6.QtWidgets import (
 )
 
 from app.engine import conventions as cv
-from app.engine import facemaps
 from app.engine import strokes as st
 from app.engine.overlay import StrokeOverlay
 from app.engine.pipeline import retarget
+from app.engine.views import face_view
 from app.ui import project as pj
 from app.ui.export_dialog import ExportDialog
 from app.ui.extraction_panel import ExtractionPanel
@@ -405,7 +405,7 @@ class MainWindow(QMainWindow):
             self._map_opened_for_face = False
             self.viewport.set_mesh(mesh.vertices, mesh.faces, mesh.uv, session.assets.normal,
                                    session.assets.tangent_u, session.assets.tangent_v, session.assets.coverage)
-            self.viewport.frame_face(*facemaps.face_view(session.face))
+            self.viewport.frame_face(*face_view(session.face))
         self.viewport.set_maps(session.synth.input, session.synth.output)
         self.overlay = StrokeOverlay(session.size, session.synth.n_scales, session.placement, session.synth.curve)
         self.overlay.sync(session.strokes)

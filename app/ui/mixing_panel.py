@@ -29,7 +29,9 @@ from PySide6.QtWidgets import (
 )
 
 from app.engine import overlay
-from app.engine.template import MASKED_CELL, Placement, region_at
+from app.engine.cells import region_at
+from app.engine.placement import Placement
+from app.engine.template import MASKED_CELL
 from stats_library import operators, registry
 from stats_library.errors import StoreError
 from stats_library.recipes import format_recipe

@@ -17,9 +17,9 @@ from typing import Any
 
 from PySide6.QtCore import QStandardPaths
 
-from stats_library.atomic import atomic_write_text
 from app.engine.strokes import StrokeError, StrokeSet
 from app.ui.loader import face_load_options
+from stats_library.atomic import atomic_write_text
 
 PROJECT_FORMAT = "wrinkle-project"
 PROJECT_VERSION = 1
@@ -33,7 +33,7 @@ class ProjectError(ValueError):
 
 def project_dict(session, settings: dict[str, Any]) -> dict[str, Any]:
     """The project document of a session."""
-    from app.engine.template import placement_to_dict
+    from app.engine.placement import placement_to_dict
 
     return {"format": PROJECT_FORMAT, "version": PROJECT_VERSION,
             "face": session.assets.face_ref, "statistics": session.assets.stats_ref,

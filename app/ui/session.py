@@ -70,7 +70,7 @@ class Session(QObject):
         return next(s for s in self.strokes if s.id == stroke_id)
 
     def stroke_set(self) -> st.StrokeSet:
-        from app.engine.template import placement_to_dict
+        from app.engine.placement import placement_to_dict
 
         return st.StrokeSet([s.copy() for s in self.strokes], placement_to_dict(self.placement))
 

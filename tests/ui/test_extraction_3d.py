@@ -10,8 +10,12 @@ import pytest
 import trimesh
 from PySide6.QtCore import QEvent
 
-from app.engine import demo, facemaps
+from app.engine import demo
 from app.engine import template as tpl
+from app.engine.faces import load_face
+from app.engine.landmarks import LANDMARK_NAMES
+from app.engine.meshes import uv_to_surface
+from app.engine.placement import place_template
 from app.ui import synthetic
 from app.ui.face_form import MESH
 from app.ui.selftest import settle
@@ -24,13 +28,13 @@ def head(tmp_path_factory):
     """The demo head as a PLY without UVs and as an OBJ with them, and its true landmark points."""
     folder = tmp_path_factory.mktemp("head3d")
     mesh = demo.demo_head_mesh(120, 100)
-    anchors = np.stack([tpl.default_template().anchors[n] for n in tpl.LANDMARK_NAMES])
-    xyz = facemaps.uv_to_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), np.asarray(mesh.visual.uv), anchors)
+    anchors = np.stack([tpl.default_template().anchors[n] for n in LANDMARK_NAMES])
+    xyz = uv_to_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), np.asarray(mesh.visual.uv), anchors)
     bare = folder / "head.ply"
     trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(bare)
     with_uv = folder / "head.obj"
     mesh.export(with_uv)
-    return bare, with_uv, dict(zip(tpl.LANDMARK_NAMES, xyz)), dict(zip(tpl.LANDMARK_NAMES, anchors))
+    return bare, with_uv, dict(zip(LANDMARK_NAMES, xyz)), dict(zip(LANDMARK_NAMES, anchors))
 
 
 @pytest.fixture
@@ -73,7 +77,7 @@ def test_a_scan_without_uvs_gets_its_landmarks_on_the_surface_then_its_maps(qtbo
     size = np.ptp(panel.editor.surface.vertices, axis=0).max()
     camera = panel.view3d.camera
     pixel = 2.0 * camera.distance * np.tan(np.radians(camera.fov / 2)) / panel.view3d.height()  # at the target
-    for i, name in enumerate(tpl.LANDMARK_NAMES[:-1]):
+    for i, name in enumerate(LANDMARK_NAMES[:-1]):
         assert panel.mark_choice.currentData() == name
         _click3d(panel, truth[name], pen=(i == 2))
         # the click lands on a pixel centre: within a couple of pixels' footprint on a slanted surface
@@ -87,11 +91,11 @@ def test_a_scan_without_uvs_gets_its_landmarks_on_the_surface_then_its_maps(qtbo
     assert blocker.args[0], panel.bar.message.text()
     face = panel.face
     assert face is not None and face.kind == "mesh-ellipsoid"
-    picked = {n: panel.editor.points()[n] for n in tpl.LANDMARK_NAMES}
+    picked = {n: panel.editor.points()[n] for n in LANDMARK_NAMES}
     assert len(asked) == 1
-    reference = facemaps.load_face(bare, {n: [float(x) for x in p] for n, p in asked[0].items()}, size=256)
+    reference = load_face(bare, {n: [float(x) for x in p] for n, p in asked[0].items()}, size=256)
     assert np.array_equal(face.placement.vertices, reference.placement.vertices)
-    assert max(np.linalg.norm(picked[n] - truth[n]) for n in tpl.LANDMARK_NAMES) < 0.02 * size
+    assert max(np.linalg.norm(picked[n] - truth[n]) for n in LANDMARK_NAMES) < 0.02 * size
     assert panel.extract_button.isEnabled() and panel.view_buttons.button(0).isEnabled()
     assert panel.editor.undo.count() == 9, "eight picks and the parametrization, each undoable"
     panel.undo_button.click()
@@ -121,14 +125,14 @@ def test_a_mesh_with_uvs_takes_3d_clicks_as_uv_landmarks(qtbot, panel, head):
     panel.show_view("3d")
     panel.set_tool("landmarks")
     settle(150)
-    for name in tpl.LANDMARK_NAMES:
+    for name in LANDMARK_NAMES:
         _click3d(panel, truth[name])
     face = panel.face
     assert face.landmarks_uv is not None
-    for name in tpl.LANDMARK_NAMES:
+    for name in LANDMARK_NAMES:
         assert np.abs(face.landmarks_uv[name] - anchors[name]).max() < 0.006, name
     assert np.array_equal(face.placement.vertices,
-                          tpl.place_template(tpl.default_template(), face.landmarks_uv).vertices)
+                          place_template(tpl.default_template(), face.landmarks_uv).vertices)
 
 
 def test_floating_and_docking_the_dock_keeps_the_3d_view_drawing_and_picking(qtbot, panel, window, head):

@@ -13,6 +13,9 @@ from PySide6.QtCore import QEvent
 
 from app.engine import demo, export, facemaps, profiles
 from app.engine import template as tpl
+from app.engine.landmarks import LANDMARK_NAMES, read_landmarks
+from app.engine.meshes import uv_to_surface
+from app.engine.placement import place_template
 from app.ui import synthetic
 from app.ui.selftest import settle
 from stats_library import registry
@@ -67,7 +70,7 @@ def _click(panel, uv) -> None:
 
 def _pick_all(panel, marks) -> None:
     panel.set_tool("landmarks")
-    for name in tpl.LANDMARK_NAMES:
+    for name in LANDMARK_NAMES:
         assert panel.editor.selected == name, "the next unset landmark is selected after each click"
         assert panel.mark_choice.currentData() == name, "the chooser shows the landmark the next click sets"
         _click(panel, marks[name])
@@ -81,7 +84,7 @@ def test_clicking_the_eight_landmarks_places_the_template_as_the_engine_does(pan
     px = 1.0 / SIZE
     for name, target in example[1].items():
         assert np.abs(face.landmarks_uv[name] - target).max() < 1.5 * px, name
-    expected = tpl.place_template(tpl.default_template(), face.landmarks_uv)
+    expected = place_template(tpl.default_template(), face.landmarks_uv)
     assert np.array_equal(face.placement.vertices, expected.vertices)
     assert panel.editor.undo.count() == 8
     assert "not set" not in " ".join(panel.mark_choice.itemText(i) for i in range(8))
@@ -101,7 +104,7 @@ def test_the_pen_moves_a_landmark_and_the_template_follows(panel, example):
     synthetic.pen_stroke(panel.view.canvas, path, [0.6] * len(path))
     face = panel.face
     assert np.abs(face.landmarks_uv["nose_tip"] - end).max() < 1.5 / SIZE
-    for name in tpl.LANDMARK_NAMES:
+    for name in LANDMARK_NAMES:
         if name != "nose_tip":
             assert np.array_equal(face.landmarks_uv[name], marks_before[name])
     assert not np.allclose(face.placement.vertices, before)
@@ -162,13 +165,13 @@ def test_saved_landmarks_and_placements_read_back_and_reload(panel, example, tmp
     synthetic.mouse_stroke(panel.view.canvas, [_point(panel, v[3, 3]), _point(panel, v[3, 3] + 0.01)])
     marks_file, placement_file = tmp_path / "marks.json", tmp_path / "placement.json"
     assert panel.save_landmarks(marks_file) and panel.save_placement(placement_file)
-    read = tpl.read_landmarks(marks_file)
-    assert all(np.array_equal(read[n], panel.face.landmarks_uv[n]) for n in tpl.LANDMARK_NAMES)
+    read = read_landmarks(marks_file)
+    assert all(np.array_equal(read[n], panel.face.landmarks_uv[n]) for n in LANDMARK_NAMES)
     edited = panel.face.placement.vertices.copy()
     assert panel.landmarks.text() == str(marks_file)
     _load(qtbot, panel)  # the source again, now with the saved landmarks: the TPS placement
     assert np.array_equal(panel.face.placement.vertices,
-                          tpl.place_template(tpl.default_template(), read).vertices)
+                          place_template(tpl.default_template(), read).vertices)
     assert panel.editor.undo.count() == 0
     assert panel.load_placement(placement_file)
     assert np.array_equal(panel.face.placement.vertices, edited)
@@ -212,13 +215,13 @@ def test_extraction_parameters_set_in_the_panel_reach_the_entry(panel, tmp_path,
 
 def test_moving_a_landmark_of_a_mesh_over_the_ellipsoid_reparametrizes_it(window, tmp_path, qtbot):
     head = demo.demo_head_mesh(120, 100)
-    anchors = np.stack([tpl.default_template().anchors[n] for n in tpl.LANDMARK_NAMES])
-    xyz = facemaps.uv_to_surface(np.asarray(head.vertices), np.asarray(head.faces), np.asarray(head.visual.uv),
-                                 anchors)
+    anchors = np.stack([tpl.default_template().anchors[n] for n in LANDMARK_NAMES])
+    xyz = uv_to_surface(np.asarray(head.vertices), np.asarray(head.faces), np.asarray(head.visual.uv),
+                        anchors)
     path = tmp_path / "head.ply"
     trimesh.Trimesh(head.vertices, head.faces, process=False).export(path)  # no UVs: the ellipsoid it is
     marks = tmp_path / "head_landmarks.json"
-    marks.write_text(json.dumps({n: [float(x) for x in p] for n, p in zip(tpl.LANDMARK_NAMES, xyz)}))
+    marks.write_text(json.dumps({n: [float(x) for x in p] for n, p in zip(LANDMARK_NAMES, xyz)}))
     panel = window.extraction
     window.extraction_dock.show()
     window.extraction_dock.raise_()
@@ -242,7 +245,7 @@ def test_moving_a_landmark_of_a_mesh_over_the_ellipsoid_reparametrizes_it(window
         assert second is not first and second.kind == "mesh-ellipsoid"
         assert second.params["ellipsoid_centre"] != first.params["ellipsoid_centre"]
         moved = facemaps.surface_landmarks(first, {**first.landmarks_uv, "chin": end})["chin"]
-        assert np.linalg.norm(moved - xyz[tpl.LANDMARK_NAMES.index("chin")]) > 0.01
+        assert np.linalg.norm(moved - xyz[LANDMARK_NAMES.index("chin")]) > 0.01
         assert panel.editor.undo.count() == 1
         assert panel.view._normals is second.normals, "the 2D view shows the new maps"
         assert np.allclose(panel.view3d._mesh_data[:, 12:14], second.mesh.uv[second.mesh.faces.reshape(-1)]), \
@@ -286,7 +289,7 @@ def test_ctrl_z_undoes_the_placement_while_the_dock_has_focus_and_the_drawing_el
 
 def test_extraction_waits_for_all_eight_landmarks_once_picking_has_begun(panel, example, tmp_path):
     panel.set_tool("landmarks")
-    for name in tpl.LANDMARK_NAMES[:3]:
+    for name in LANDMARK_NAMES[:3]:
         _click(panel, example[1][name])
     errors = []
     panel.error.connect(lambda title, message: errors.append(message))

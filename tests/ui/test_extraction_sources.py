@@ -16,11 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.engine import template as tpl
-from stats_library.atomic import file_sha256
+from app.engine.cells import uv_to_cell_coords
+from app.engine.landmarks import read_landmarks
+from app.engine.placement import identity_placement
 from app.ui.face_form import KINDS
 from app.ui.selftest import settle
 from stats_library import registry
+from stats_library.atomic import file_sha256
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -78,7 +80,7 @@ def _run(qtbot, panel, start) -> bool:
 
 
 def _placed_off_identity(face) -> bool:
-    identity = tpl.identity_placement(face.placement.template)
+    identity = identity_placement(face.placement.template)
     return not np.allclose(face.placement.vertices, identity.vertices, atol=1e-3)
 
 
@@ -105,7 +107,7 @@ def test_each_kind_of_source_loads_places_the_template_and_extracts(qtbot, windo
     else:
         assert face.landmarks_uv is not None and _placed_off_identity(face), "the template sits on the landmarks"
         if kind != PHOTO:  # images and maps in the scan's UVs take the file's [u, v] as they are
-            for mark, point in tpl.read_landmarks(landmarks).items():
+            for mark, point in read_landmarks(landmarks).items():
                 np.testing.assert_allclose(face.landmarks_uv[mark], point)
         assert face.placement.non_convex_cells().size == 0
     if kind == DISPLACEMENT:
@@ -134,7 +136,7 @@ def test_the_scan_mesh_with_its_landmarks_has_its_nose_in_a_nose_cell(qtbot, pan
     face = panel.face
     z = np.where(face.mask, face.positions[..., 2], -np.inf)  # the bust faces +z: the nose tip sticks out most
     r, c = np.unravel_index(np.argmax(z), z.shape)
-    cell = tpl.uv_to_cell_coords(face.placement, np.array([[(c + 0.5) / SIZE, 1 - (r + 0.5) / SIZE]]))[0][0]
+    cell = uv_to_cell_coords(face.placement, np.array([[(c + 0.5) / SIZE, 1 - (r + 0.5) / SIZE]]))[0][0]
     rr, cc = face.placement.template.cell_rc(int(cell))
     assert face.placement.template.regions[rr, cc] == "nose"
 

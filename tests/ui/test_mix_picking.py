@@ -11,7 +11,8 @@ from PySide6.QtTest import QTest
 from PySide6.QtWidgets import QApplication
 
 from app.engine import conventions as cv
-from app.engine.template import MASKED_CELL, region_at
+from app.engine.cells import region_at
+from app.engine.template import MASKED_CELL
 from app.ui import synthetic
 from app.ui.mixing_panel import LIVE_DELAY_MS, MIX_TAB
 from app.ui.selftest import settle

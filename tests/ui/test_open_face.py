@@ -11,7 +11,8 @@ from PySide6.QtWidgets import QMessageBox
 
 from app.engine import demo, export
 from app.engine import strokes as st
-from app.engine import template as tpl
+from app.engine.cells import uv_to_cell_coords
+from app.engine.landmarks import LANDMARK_NAMES
 from app.ui.face_form import DISPLACEMENT, MESH, PHOTO, FaceSourceForm, OpenFaceDialog
 from app.ui.selftest import settle, wait_ready
 
@@ -103,8 +104,8 @@ def test_opening_a_face_starts_an_untitled_drawing_with_the_same_statistics_and_
     drawn = st.load_stroke_set(exported).strokes
     assert len(session.strokes) == len(drawn)
     for before, after in zip(drawn, session.strokes):
-        cell_a, a_a, b_a = tpl.uv_to_cell_coords(source, before.points[:, :2])
-        cell_b, a_b, b_b = tpl.uv_to_cell_coords(session.placement, after.points[:, :2])
+        cell_a, a_a, b_a = uv_to_cell_coords(source, before.points[:, :2])
+        cell_b, a_b, b_b = uv_to_cell_coords(session.placement, after.points[:, :2])
         inside = (a_a > 0.01) & (a_a < 0.99) & (b_a > 0.01) & (b_a < 0.99)
         assert np.array_equal(cell_a[inside], cell_b[inside])
         assert np.allclose(a_a[inside], a_b[inside], atol=1e-6)
@@ -151,7 +152,7 @@ def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(secon
     with qtbot.waitSignal(panel.bar.finished, timeout=60_000):
         assert panel.load()
     marks = {n: np.array(p) for n, p in json.loads(example[1].read_text()).items()}
-    for name in tpl.LANDMARK_NAMES:
+    for name in LANDMARK_NAMES:
         panel.editor.set_landmark(name, marks[name])
     v = panel.face.placement.vertices
     panel.editor.move_vertex(6, 4, v[6, 4] + (0.01, -0.006))
@@ -165,7 +166,7 @@ def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(secon
     session = window.session
     assert session is not old and session.size == 256
     assert np.array_equal(session.placement.vertices, placed), "the dragged vertex came along"
-    for name in tpl.LANDMARK_NAMES:
+    for name in LANDMARK_NAMES:
         assert np.allclose(session.face.landmarks_uv[name], marks[name])
     path = tmp_path / "placed.wrinkles"
     assert window.save_to(path)

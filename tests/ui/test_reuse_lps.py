@@ -18,7 +18,7 @@ from PySide6.QtGui import QVector3D
 
 from app.engine import conventions as cv
 from app.engine import strokes as st
-from app.engine import template as tpl
+from app.engine.cells import uv_to_cell_coords
 from app.ui import synthetic
 from app.ui.loader import DEMO
 from app.ui.selftest import settle, wait_ready
@@ -104,7 +104,7 @@ def _scan(viewport, placement) -> dict[tuple[int, int], str]:
                 keys.append((gx, gy))
                 uvs.append(uv)
     assert uvs, "the pick pass saw no mesh in the viewport"
-    cell, a, b = tpl.uv_to_cell_coords(placement, np.array(uvs))
+    cell, a, b = uv_to_cell_coords(placement, np.array(uvs))
     inside = (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1)
     return {key: regions[c] for key, c, ok in zip(keys, cell, inside) if ok}
 
@@ -199,7 +199,7 @@ def test_a_stroke_set_from_the_lps_scan_lands_in_the_same_cells_on_grace_hopper(
             run = _longest_run(_scan(window.viewport, session.placement), region, step, aim)
             assert len(run) >= 6, f"the {region} cells are only {len(run)} grid points across on screen"
             stroke = _draw(window, run)
-            cells = tpl.uv_to_cell_coords(session.placement, stroke.points[:, :2])[0]
+            cells = uv_to_cell_coords(session.placement, stroke.points[:, :2])[0]
             labels = np.array(session.placement.template.cell_regions())[cells]
             assert (labels == region).mean() >= 0.9, f"stroke meant for {region} fell in {sorted(set(labels))}"
             pressure = stroke.points[:, 2]
@@ -240,8 +240,8 @@ def test_a_stroke_set_from_the_lps_scan_lands_in_the_same_cells_on_grace_hopper(
         moved = other.session.strokes
         assert [s.id for s in moved] == [s.id for s in drawn]
         for a, b in zip(drawn, moved):
-            cell_a, a_a, b_a = tpl.uv_to_cell_coords(source, a.points[:, :2])
-            cell_b, a_b, b_b = tpl.uv_to_cell_coords(target, b.points[:, :2])
+            cell_a, a_a, b_a = uv_to_cell_coords(source, a.points[:, :2])
+            cell_b, a_b, b_b = uv_to_cell_coords(target, b.points[:, :2])
             inside = (a_a > 1e-3) & (a_a < 1 - 1e-3) & (b_a > 1e-3) & (b_a < 1 - 1e-3)
             assert inside.mean() >= 0.8, f"stroke {a.id} runs along cell edges (ambiguous cells)"
             np.testing.assert_array_equal(cell_a[inside], cell_b[inside])

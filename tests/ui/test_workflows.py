@@ -17,8 +17,10 @@ from PySide6.QtGui import (
 )
 from PySide6.QtWidgets import QApplication
 
-from app.engine import demo, export, imagefiles, template
+from app.engine import demo, export, imagefiles
 from app.engine import strokes as st
+from app.engine.cells import uv_to_cell_coords
+from app.engine.placement import identity_placement
 from app.ui.loader import DEMO
 from app.ui.selftest import settle, wait_ready
 from stats_library import registry
@@ -68,7 +70,7 @@ def _loaded(qtbot, panel):
 def test_loading_a_source_shows_the_template_placed_by_its_landmarks(qtbot, extraction):
     face = _loaded(qtbot, extraction)
     assert face.size == SIZE
-    assert not np.allclose(face.placement.vertices, template.identity_placement(face.placement.template).vertices)
+    assert not np.allclose(face.placement.vertices, identity_placement(face.placement.template).vertices)
     assert extraction.view.size == SIZE and not extraction.view.grid.path().isEmpty()
     assert extraction.extract_button.isEnabled() and extraction.inspect_button.isEnabled()
 
@@ -195,8 +197,8 @@ def test_a_stroke_set_exported_here_lands_in_the_same_cells_on_a_face_placed_dif
         drawn = st.load_stroke_set(exported).strokes
         assert [s.id for s in other.session.strokes] == [s.id for s in drawn]
         for before, after in zip(drawn, other.session.strokes):
-            cell_a, a_a, b_a = template.uv_to_cell_coords(source, before.points[:, :2])
-            cell_b, a_b, b_b = template.uv_to_cell_coords(target, after.points[:, :2])
+            cell_a, a_a, b_a = uv_to_cell_coords(source, before.points[:, :2])
+            cell_b, a_b, b_b = uv_to_cell_coords(target, after.points[:, :2])
             inside = (a_a > 0.01) & (a_a < 0.99) & (b_a > 0.01) & (b_a < 0.99)
             assert inside.mean() > 0.8
             assert np.array_equal(cell_a[inside], cell_b[inside])
