@@ -67,24 +67,24 @@ def relative_rms(height: np.ndarray, truth: np.ndarray, mask: np.ndarray | None 
 
 
 def run(select: list[str]) -> Iterator[Figure]:
-    from app.engine import height as hm
+    from app.engine import height
     from app.engine.normalmaps import height_to_normals
 
     for size in SIZES:
         truth = ground_truth_height(size)
         for region in ("full", "face"):
             mask = None if region == "full" else face_mask(size)
-            names = {m: f"height_{m}_{region}_{size}" for m in hm.METHODS}
+            names = {m: f"height_{m}_{region}_{size}" for m in height.METHODS}
             if not any(wanted(f"{n}_{kind}", select) for n in names.values() for kind in ("time", "rms")):
                 continue
             normals = height_to_normals(truth, 1.0, mask)
             results, times = {}, {}
             for method in ("fft", "lsq", "dm11"):
-                results[method] = hm.integrate(normals, mask, method=method)
+                results[method] = height.integrate(normals, mask, method=method)
                 repeat = 3 if method != "dm11" else 1
-                times[method] = median_time(lambda: hm.integrate(normals, mask, method=method),
+                times[method] = median_time(lambda: height.integrate(normals, mask, method=method),
                                             repeat=repeat, warmup=0)
-            for method in hm.METHODS:
+            for method in height.METHODS:
                 error = relative_rms(results[method], truth, mask)
                 yield Figure(f"{names[method]}_time", times[method], "s", times["fft"],
                              TIME_TARGETS.get((region, size)) if method == "lsq" else None,

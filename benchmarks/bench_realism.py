@@ -217,7 +217,7 @@ def strongest_line(theta, v, mask, cells, region_cells, floor, max_len, min_pixe
 
 def line_stroke(pixels: np.ndarray, size: int, pressure: float):
     """A stroke along centre-line pixels: ordered along their main axis, averaged every 4 px."""
-    from app.engine import conventions as cv
+    from app.engine import conventions
     from app.engine.strokes import Stroke
 
     centre = pixels.mean(axis=0)
@@ -225,7 +225,7 @@ def line_stroke(pixels: np.ndarray, size: int, pressure: float):
     along = (pixels - centre) @ axis
     bins = np.round(along / 4.0).astype(int)
     points = np.array([pixels[bins == b].mean(axis=0) for b in np.unique(bins)])
-    u, v = cv.pixel_to_uv(points[:, 0], points[:, 1], size)
+    u, v = conventions.pixel_to_uv(points[:, 0], points[:, 1], size)
     return Stroke(np.column_stack([u, v, np.full(len(u), pressure)]), id="strongest")
 
 
@@ -324,7 +324,7 @@ def synthesis_figures(mode: str) -> dict[str, float]:
     """The issue's synthesis measurements on uniform statistics and a flat face (N = 512)."""
     from scipy.ndimage import map_coordinates
 
-    from app.engine import conventions as cv
+    from app.engine import conventions
     from app.engine.placement import identity_placement
     from app.engine.profiles import filled_profiles, profile_value
     from app.engine.synthesis import synthesize
@@ -344,7 +344,7 @@ def synthesis_figures(mode: str) -> dict[str, float]:
     sa, sb, both = run([a]), run([b]), run([a, b])
     out["parallel_off_sum"] = float(np.abs(both - (sa + sb)).max() / np.abs(sa).max())
     jumps, tips = [], []
-    row = int(round(cv.uv_to_pixel(0.5, 0.84, size)[0]))
+    row = int(round(conventions.uv_to_pixel(0.5, 0.84, size)[0]))
     for scale in (1, 2, 3, 4, 5):
         band = run([line(0.3, 0.84, 0.7, 0.84, pressure_for(scale))])[row - 40:row + 41]
         magnitude = np.hypot(band[..., 0], band[..., 1])
@@ -357,7 +357,7 @@ def synthesis_figures(mode: str) -> dict[str, float]:
         t = np.deg2rad(angle)
         slope = run([line(0.5 - 0.2 * np.cos(t), 0.8 - 0.2 * np.sin(t), 0.5 + 0.2 * np.cos(t), 0.8 + 0.2 * np.sin(t),
                           pressure_for(2.5), n=80)])
-        r0, c0 = cv.uv_to_pixel(0.5, 0.8, size)
+        r0, c0 = conventions.uv_to_pixel(0.5, 0.8, size)
         across = slope[..., 0] * np.sin(t) - slope[..., 1] * np.cos(t)
         cross = np.arange(0.0, 25.0, 0.25)
         depths = [abs(map_coordinates(across, [r0 - k * np.sin(t) + cross * np.cos(t),
@@ -372,7 +372,7 @@ def synthesis_figures(mode: str) -> dict[str, float]:
         v = 0.84 + offset / size
         out_map = synthesize(*flat(size), stats, placement, [line(0.3, v, 0.7, v, pressure_for(2))], mode=mode)
         tilt = np.arctan2(out_map[:, size // 2, 1], out_map[:, size // 2, 2])
-        below = int(np.floor(cv.uv_to_pixel(0.5, v, size)[0]))
+        below = int(np.floor(conventions.uv_to_pixel(0.5, v, size)[0]))
         flips.append(float(abs(tilt[below + 1] - tilt[below]) / own))
     out["centre_flip"] = max(flips)
     return out

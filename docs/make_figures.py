@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from app.engine import conventions as cv
-from app.engine import normalmaps, previews, profiles
+from app.engine import conventions, normalmaps, previews, profiles
 
 DOCS = Path(__file__).resolve().parent
 DATA = DOCS.parent.parent / "shared" / "data" / "leeperrysmith"
@@ -22,8 +21,8 @@ def figure7_leeperrysmith(size: int = 1024) -> Path:
     height = normalmaps.load_height_map(DATA / "Infinite-Level_02_Disp_NoSmoothUV-4096.jpg", size=size)
     normals = normalmaps.height_to_normals(height, 4.0 * size / 1024)
     params = profiles.ExtractionParams()
-    r0, c0 = (int(x) for x in cv.uv_to_pixel(0.40, 0.80, size))
-    span = int(cv.scale_px(112, size))
+    r0, c0 = (int(x) for x in conventions.uv_to_pixel(0.40, 0.80, size))
+    span = int(conventions.scale_px(112, size))
     window = (slice(r0, r0 + span), slice(c0, c0 + 2 * span))
     figure = previews.figure7(normals, np.ones((size, size), bool), params.sigmas_px(size)[1:5],
                               params.max_length_px(size), window)

@@ -111,7 +111,7 @@ def _floating_extraction(window, height: int):
 
 def inspection_shot(window) -> None:
     """The extraction dock on the Lee Perry-Smith displacement map, scale 3, zoomed on the forehead."""
-    from app.engine import conventions as cv
+    from app.engine import conventions
     from app.ui.selftest import settle
 
     panel, dock = window.extraction, _floating_extraction(window, 790)
@@ -126,8 +126,8 @@ def inspection_shot(window) -> None:
         start()
         while panel.bar.busy:
             settle(50)
-    r0, c0 = cv.uv_to_pixel(0.62, 0.86, 1024)
-    r1, c1 = cv.uv_to_pixel(0.38, 0.66, 1024)
+    r0, c0 = conventions.uv_to_pixel(0.62, 0.86, 1024)
+    r1, c1 = conventions.uv_to_pixel(0.38, 0.66, 1024)
     panel.view.box.setRange(xRange=(float(c1), float(c0)), yRange=(float(r0), float(r1)), padding=0.0)
     settle(500)
     save_small(dock.grab(), DOCS / "screenshot_inspection.png", SMALL_BYTES)

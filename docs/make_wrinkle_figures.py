@@ -20,8 +20,13 @@ from PIL import Image, ImageDraw
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/ (the uniform statistics)
 
-from app.engine import conventions as cv  # noqa: E402
-from app.engine import facemaps, previews, profiles, synthesis  # noqa: E402
+from app.engine import (  # noqa: E402
+    conventions,  # noqa: E402
+    facemaps,
+    previews,
+    profiles,
+    synthesis,
+)
 from app.engine.faces import load_face  # noqa: E402
 from app.engine.strokes import Stroke, StrokeSet, save_stroke_set  # noqa: E402
 
@@ -111,8 +116,8 @@ def map_crops(head, stats, strokes: list[Stroke]) -> Path:
              "nasolabial": (0.51, 0.51, 0.59, 0.62)}
     tiles = []
     for name, (u0, v0, u1, v1) in boxes.items():
-        r0, c0 = (int(x) for x in cv.uv_to_pixel(u0, v1, SIZE))
-        r1, c1 = (int(x) for x in cv.uv_to_pixel(u1, v0, SIZE))
+        r0, c0 = (int(x) for x in conventions.uv_to_pixel(u0, v1, SIZE))
+        r1, c1 = (int(x) for x in conventions.uv_to_pixel(u1, v0, SIZE))
         pair = [previews.shaded_view(n[r0:r1, c0:c1], light=(-0.2, 0.75, 0.63)) for n in (head.normals, after)]
         tiles.append(_label(previews.tile(pair, 2), f"{name}, 1:1 at N = {SIZE}: before | after"))
     width = max(t.shape[1] for t in tiles)
@@ -148,7 +153,7 @@ def meeting_strokes() -> Path:
     flat = np.zeros((size, size, 3), dtype=np.float32)
     flat[..., 2] = 1.0
     light = np.array([-0.45, 0.55, 0.7])
-    r0, c0 = (int(x) for x in cv.uv_to_pixel(0.39, 0.875, size))
+    r0, c0 = (int(x) for x in conventions.uv_to_pixel(0.39, 0.875, size))
     panels = []
     for mode, gain in (("sum", 1.0), ("paper", 6.0)):
         out = synthesis.synthesize(flat, np.ones((size, size), bool), stats, placement, strokes, mode=mode, gain=gain)

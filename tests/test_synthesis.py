@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from app.engine import conventions as cv
-from app.engine import synthesis, template
+from app.engine import conventions, synthesis, template
 from app.engine.cells import dual_graph_weights
 from app.engine.placement import identity_placement
 from app.engine.strokes import Stroke, scale_weights
@@ -305,8 +304,8 @@ def test_fig10_two_strokes_form_a_bulge_between_them():
     out = synthesis.synthesize(*flat(size), stats, PLACEMENT,
                                [line_stroke(0.3, lower, 0.7, lower, 0.4), line_stroke(0.3, upper, 0.7, upper, 0.4)])
     col = size // 2
-    r_low, _ = cv.uv_to_pixel(0.5, lower, size)
-    r_up, _ = cv.uv_to_pixel(0.5, upper, size)
+    r_low, _ = conventions.uv_to_pixel(0.5, lower, size)
+    r_up, _ = conventions.uv_to_pixel(0.5, upper, size)
     rows = np.arange(int(np.ceil(r_up)) + 1, int(np.floor(r_low)))
     slope_up = -out[rows, col, 1] / out[rows, col, 2]
     mid = 0.5 * (r_low + r_up)
@@ -317,8 +316,8 @@ def test_fig10_two_strokes_form_a_bulge_between_them():
 def _peak_along(out, v, u0=0.4, u1=0.6):
     """Largest tilt across a horizontal stroke at v, over the columns between u0 and u1."""
     size = out.shape[0]
-    row = int(round(cv.uv_to_pixel(0.5, v, size)[0]))
-    c0, c1 = (int(cv.uv_to_pixel(u, v, size)[1]) for u in (u0, u1))
+    row = int(round(conventions.uv_to_pixel(0.5, v, size)[0]))
+    c0, c1 = (int(conventions.uv_to_pixel(u, v, size)[1]) for u in (u0, u1))
     return np.abs(slopes(out)[row - 30:row + 31, c0:c1, 1]).max()
 
 
@@ -356,7 +355,7 @@ def test_ends_fade_without_jumps_or_pits():
     stats = uniform_statistics(size)
     for scale in (1, 2, 3, 4, 5):
         out = synthesis.synthesize(*flat(size), stats, PLACEMENT, [line_stroke(0.3, 0.84, 0.7, 0.84, pressure_for(scale))])
-        row = int(round(cv.uv_to_pixel(0.5, 0.84, size)[0]))
+        row = int(round(conventions.uv_to_pixel(0.5, 0.84, size)[0]))
         band = slopes(out)[row - 40:row + 41]
         magnitude = np.hypot(band[..., 0], band[..., 1])
         peak = magnitude.max()
@@ -367,7 +366,7 @@ def test_ends_fade_without_jumps_or_pits():
         assert along.max() <= 1.1 * middle, f"scale {scale}: tip stronger than the middle"
     plain = line_stroke(0.3, 0.84, 0.7, 0.84, pressure_for(3))
     tapered = line_stroke(0.3, 0.84, 0.7, 0.84, pressure_for(3), taper=[0.1, 0.1])
-    at = int(cv.uv_to_pixel(0.34, 0.84, size)[1])
+    at = int(conventions.uv_to_pixel(0.34, 0.84, size)[1])
     tilt = [np.abs(slopes(synthesis.synthesize(*flat(size), stats, PLACEMENT, [s]))[:, at, 1]).max() for s in (plain, tapered)]
     assert tilt[1] < 0.7 * tilt[0]
 
@@ -385,7 +384,7 @@ def test_no_streaks_along_a_straight_stroke(angle):
     stroke = line_stroke(0.5 - 0.2 * np.cos(t), 0.8 - 0.2 * np.sin(t), 0.5 + 0.2 * np.cos(t), 0.8 + 0.2 * np.sin(t),
                          pressure_for(2.5), n=80)
     slope = slopes(synthesis.synthesize(*flat(size), stats, PLACEMENT, [stroke]))
-    row, col = cv.uv_to_pixel(0.5, 0.8, size)
+    row, col = conventions.uv_to_pixel(0.5, 0.8, size)
     normal_col, normal_row = np.sin(t), np.cos(t)
     across = slope[..., 0] * normal_col - slope[..., 1] * normal_row
     cross = np.arange(0.0, 25.0, 0.25)
@@ -409,7 +408,7 @@ def test_real_statistics_change_smoothly_along_a_stroke():
     stats = profiles.extract_statistics(normals, mask, PLACEMENT)
     for scale in (2, 3, 4):
         out = synthesis.synthesize(*flat(size), stats, PLACEMENT, [line_stroke(0.3, 0.83, 0.7, 0.83, pressure_for(scale))])
-        row = int(round(cv.uv_to_pixel(0.5, 0.83, size)[0]))
+        row = int(round(conventions.uv_to_pixel(0.5, 0.83, size)[0]))
         band = slopes(out)[row - 40:row + 41]
         peak = np.hypot(band[..., 0], band[..., 1]).max()
         assert peak > 0.01
@@ -429,7 +428,7 @@ def test_subtexel_centre_lines_are_antialiased():
         v = 0.84 + offset / size
         out = synthesis.synthesize(*flat(size), stats, PLACEMENT, [line_stroke(0.3, v, 0.7, v, pressure_for(2))])
         tilt = np.arctan2(out[:, size // 2, 1], out[:, size // 2, 2])
-        line = cv.uv_to_pixel(0.5, v, size)[0]
+        line = conventions.uv_to_pixel(0.5, v, size)[0]
         below = int(np.floor(line))
         flip = abs(tilt[below + 1] - tilt[below])
         assert flip <= 1.15 * own
@@ -566,7 +565,7 @@ def test_open_end_leaves_the_tip_unfaded_until_committed():
     engine = synthesis.Synthesizer(*flat(size), stats, PLACEMENT)
     stroke = line_stroke(0.3, 0.8, 0.6, 0.8, pressure_for(3), n=40, sid="live")
     engine.replace(stroke, open_end=True)
-    tip = int(cv.uv_to_pixel(0.598, 0.8, size)[1])
+    tip = int(conventions.uv_to_pixel(0.598, 0.8, size)[1])
     drawing = np.abs(slopes(engine.output)[:, tip, 1]).max()
     engine.replace(stroke)
     committed = np.abs(slopes(engine.output)[:, tip, 1]).max()
@@ -592,7 +591,7 @@ def test_masked_texels_untouched_and_gain_scales_the_tilt():
 def _cross_section(out, v, u=0.5):
     """Signed tilt angle about x (atan2(n_y, n_z)) down the column through u, with distances."""
     size = out.shape[0]
-    row_line, col = cv.uv_to_pixel(u, v, size)
+    row_line, col = conventions.uv_to_pixel(u, v, size)
     rows = np.arange(size)
     return rows - row_line, np.arctan2(out[:, int(round(col)), 1], out[:, int(round(col)), 2])
 
@@ -628,7 +627,7 @@ def test_anisotropic_statistics_give_an_anisotropic_furrow():
     horizontal = synthesis.synthesize(normals, mask, stats, PLACEMENT, [line_stroke(0.35, 0.84, 0.65, 0.84, 0.4)])
     vertical = synthesis.synthesize(normals, mask, stats, PLACEMENT, [line_stroke(0.45, 0.78, 0.45, 0.90, 0.4)])
     across_h = np.abs(_cross_section(horizontal, 0.84)[1]).max()
-    row = int(round(cv.uv_to_pixel(0.45, 0.84, size)[0]))
+    row = int(round(conventions.uv_to_pixel(0.45, 0.84, size)[0]))
     across_v = angles_between(vertical[row], normals[row]).max()
     assert across_h / across_v == pytest.approx(5.0, rel=0.02)
 

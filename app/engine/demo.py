@@ -18,7 +18,7 @@ import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.ndimage import gaussian_filter
 
-from app.engine import conventions as cv
+from app.engine import conventions
 from app.engine.normalmaps import height_to_normals
 
 
@@ -81,10 +81,10 @@ def _segment_distance(px, py, ax, ay, bx, by):
 
 def furrow_height(furrow: Furrow, size: int) -> tuple[tuple[slice, slice], np.ndarray]:
     """Height of one furrow on its bounding window of a size-N map (pixels as units)."""
-    width = cv.scale_px(furrow.width, size)
-    depth = cv.scale_px(furrow.depth, size)
+    width = conventions.scale_px(furrow.width, size)
+    depth = conventions.scale_px(furrow.depth, size)
     pts = np.array(furrow.points, dtype=np.float64)
-    rows, cols = cv.uv_to_pixel(pts[:, 0], pts[:, 1], size)
+    rows, cols = conventions.uv_to_pixel(pts[:, 0], pts[:, 1], size)
     reach = 3.0 * width
     r0 = max(int(np.floor(rows.min() - reach)), 0)
     r1 = min(int(np.ceil(rows.max() + reach)) + 1, size)
@@ -97,7 +97,7 @@ def furrow_height(furrow: Furrow, size: int) -> tuple[tuple[slice, slice], np.nd
     return (slice(r0, r1), slice(c0, c1)), furrow_profile(dist, depth, width)
 
 
-def demo_height(size: int = cv.DEFAULT_SIZE, seed: int = 7) -> np.ndarray:
+def demo_height(size: int = conventions.DEFAULT_SIZE, seed: int = 7) -> np.ndarray:
     """The demo face's detail height field in pixels of a size-N map (`(N, N)` float32).
 
     Where furrows overlap, the stronger one wins, so crossings keep clean valleys.
@@ -108,12 +108,12 @@ def demo_height(size: int = cv.DEFAULT_SIZE, seed: int = 7) -> np.ndarray:
         current = height[window]
         height[window] = np.where(np.abs(h) > np.abs(current), h, current)
     noise = np.random.default_rng(seed).standard_normal((size, size))
-    texture = gaussian_filter(noise, cv.scale_px(1.5, size))
-    height += 0.04 * cv.scale_px(1.0, size) * texture / max(texture.std(), 1e-12)
+    texture = gaussian_filter(noise, conventions.scale_px(1.5, size))
+    height += 0.04 * conventions.scale_px(1.0, size) * texture / max(texture.std(), 1e-12)
     return height.astype(np.float32)
 
 
-def demo_normals(size: int = cv.DEFAULT_SIZE) -> tuple[np.ndarray, np.ndarray]:
+def demo_normals(size: int = conventions.DEFAULT_SIZE) -> tuple[np.ndarray, np.ndarray]:
     """Tangent-space normal map and mask (all valid) of the demo example face."""
     normals = height_to_normals(demo_height(size), 1.0)
     return normals.astype(np.float32), np.ones((size, size), dtype=bool)
@@ -166,7 +166,7 @@ def _anchors() -> dict[str, np.ndarray]:
     return {k: np.asarray(p, dtype=np.float64) for k, p in default_template().anchors.items()}
 
 
-def demo_face(size: int = cv.DEFAULT_SIZE):
+def demo_face(size: int = conventions.DEFAULT_SIZE):
     """Face maps of the demo head on its own UVs, landmarks = the template anchors."""
     from app.engine.faces import mesh_maps
 
@@ -203,7 +203,7 @@ def demo_stroke_set():
     return StrokeSet(strokes)
 
 
-def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
+def run_demo(out_dir: Path, size: int = conventions.DEFAULT_SIZE, progress=None) -> dict:
     """The whole pipeline on the built-in demo, headless (SPEC §12 `wrinkles demo`).
 
     Example face → statistics (`library.h5#demo-example`, Fig. 7 view); demo head → face maps
@@ -235,8 +235,8 @@ def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
     HDF5Store(out_dir / "library.h5").put(DEMO_ENTRY, stats, overwrite=True)
     timings["statistics"] = time.perf_counter() - t0
     params = profiles.ExtractionParams()
-    r0, c0 = (int(x) for x in cv.uv_to_pixel(0.36, 0.90, size))
-    span = int(cv.scale_px(256, size))
+    r0, c0 = (int(x) for x in conventions.uv_to_pixel(0.36, 0.90, size))
+    span = int(conventions.scale_px(256, size))
     figure = previews.figure7(normals, mask, params.sigmas_px(size)[:4], params.max_length_px(size),
                               (slice(r0, r0 + span), slice(c0, c0 + span)))
     imagefiles.write_png8(out_dir / "figure7.png", figure)
@@ -256,8 +256,10 @@ def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
     from app.engine.imagefiles import read_image
 
     after = np.clip(read_image(out_dir / "normal.png") * 2.0 - 1.0, -1, 1)
-    r0, r1 = (int(x) for x in cv.uv_to_pixel(0.5, 0.93, size)[0:1] + cv.uv_to_pixel(0.5, 0.40, size)[0:1])
-    c0, c1 = (int(x) for x in (cv.uv_to_pixel(0.28, 0.5, size)[1], cv.uv_to_pixel(0.72, 0.5, size)[1]))
+    r0, r1 = (int(x) for x in conventions.uv_to_pixel(0.5, 0.93, size)[0:1]
+              + conventions.uv_to_pixel(0.5, 0.40, size)[0:1])
+    c0, c1 = (int(x) for x in (conventions.uv_to_pixel(0.28, 0.5, size)[1],
+                               conventions.uv_to_pixel(0.72, 0.5, size)[1]))
     window = (slice(r0, r1), slice(c0, c1))
     imagefiles.write_png8(out_dir / "preview.png", previews.tile(
         [previews.shaded_view(face.normals[window]), previews.shaded_view(after[window])], columns=2))

@@ -82,10 +82,10 @@ def scale_inspection(normals: np.ndarray, mask: np.ndarray, sigmas: np.ndarray, 
 
 def _bilinear_map(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """`image (N, N, ...)` sampled bilinearly at UV points `(K, 2)` (clamped to the map)."""
-    from app.engine import conventions as cv
+    from app.engine import conventions
 
     size = image.shape[0]
-    row, col = cv.uv_to_pixel(uv[:, 0], uv[:, 1], size)
+    row, col = conventions.uv_to_pixel(uv[:, 0], uv[:, 1], size)
     row = np.clip(row, 0.0, size - 1.0)
     col = np.clip(col, 0.0, size - 1.0)
     r0 = np.minimum(row.astype(np.int64), size - 2)

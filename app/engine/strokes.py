@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from app.engine import conventions as cv
+from app.engine import conventions
 from stats_library.atomic import atomic_write_text, read_json
 
 STROKES_FORMAT = "wrinkle-strokes"
@@ -300,7 +300,7 @@ def save_stroke_set(stroke_set: StrokeSet, path: str | os.PathLike) -> None:
 
 def stroke_pixels(points_uv: np.ndarray, size: int) -> np.ndarray:
     """UV points → continuous pixel coordinates `(K, 2)` as `(col, row)`."""
-    row, col = cv.uv_to_pixel(points_uv[:, 0], points_uv[:, 1], size)
+    row, col = conventions.uv_to_pixel(points_uv[:, 0], points_uv[:, 1], size)
     return np.stack([col, row], axis=1)
 
 

@@ -8,7 +8,7 @@ from PySide6.QtCore import QEvent, QPointF, Qt
 from PySide6.QtGui import QMouseEvent
 from PySide6.QtWidgets import QApplication
 
-from app.engine import conventions as cv
+from app.engine import conventions
 from app.ui import synthetic
 from app.ui.selftest import settle, stroke_path
 
@@ -40,7 +40,7 @@ def test_tablet_stroke_carries_pressure_changes_only_near_it_and_undoes(window):
     changed = _changed(session)
     assert changed.sum() > 500
     rows, cols = np.nonzero(changed)
-    srow, scol = cv.uv_to_pixel(stroke.points[:, 0], stroke.points[:, 1], session.size)
+    srow, scol = conventions.uv_to_pixel(stroke.points[:, 0], stroke.points[:, 1], session.size)
     reach = float(session.synth.reach.max()) + 2.0
     assert rows.min() >= srow.min() - reach and rows.max() <= srow.max() + reach
     assert cols.min() >= scol.min() - reach and cols.max() <= scol.max() + reach
@@ -161,7 +161,7 @@ def test_brush_taper_is_stored_with_new_strokes_and_fades_their_ends(window):
     face = session.face
     alone = [synthesize(face.normals, face.mask, session.synth.stats, face.placement, [s]) for s in (plain, tapered)]
     start = plain.points[2, :2]
-    row, col = (int(round(x)) for x in cv.uv_to_pixel(start[0], start[1], session.size))
+    row, col = (int(round(x)) for x in conventions.uv_to_pixel(start[0], start[1], session.size))
     window_ = (slice(row - 12, row + 13), slice(col - 12, col + 13))
     tilt = [np.arccos(np.clip((a[window_] * face.normals[window_]).sum(-1), -1, 1)).max() for a in alone]
     assert 0 < tilt[1] < 0.6 * tilt[0]

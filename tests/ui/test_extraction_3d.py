@@ -11,11 +11,11 @@ import trimesh
 from PySide6.QtCore import QEvent
 
 from app.engine import demo
-from app.engine import template as tpl
 from app.engine.faces import load_face
 from app.engine.landmarks import LANDMARK_NAMES
 from app.engine.meshes import uv_to_surface
 from app.engine.placement import place_template
+from app.engine.template import default_template
 from app.ui import synthetic
 from app.ui.face_form import MESH
 from app.ui.selftest import settle
@@ -28,7 +28,7 @@ def head(tmp_path_factory):
     """The demo head as a PLY without UVs and as an OBJ with them, and its true landmark points."""
     folder = tmp_path_factory.mktemp("head3d")
     mesh = demo.demo_head_mesh(120, 100)
-    anchors = np.stack([tpl.default_template().anchors[n] for n in LANDMARK_NAMES])
+    anchors = np.stack([default_template().anchors[n] for n in LANDMARK_NAMES])
     xyz = uv_to_surface(np.asarray(mesh.vertices), np.asarray(mesh.faces), np.asarray(mesh.visual.uv), anchors)
     bare = folder / "head.ply"
     trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(bare)
@@ -132,7 +132,7 @@ def test_a_mesh_with_uvs_takes_3d_clicks_as_uv_landmarks(qtbot, panel, head):
     for name in LANDMARK_NAMES:
         assert np.abs(face.landmarks_uv[name] - anchors[name]).max() < 0.006, name
     assert np.array_equal(face.placement.vertices,
-                          place_template(tpl.default_template(), face.landmarks_uv).vertices)
+                          place_template(default_template(), face.landmarks_uv).vertices)
 
 
 def test_floating_and_docking_the_dock_keeps_the_3d_view_drawing_and_picking(qtbot, panel, window, head):

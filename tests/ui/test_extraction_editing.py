@@ -12,10 +12,10 @@ import trimesh
 from PySide6.QtCore import QEvent
 
 from app.engine import demo, export, facemaps, profiles
-from app.engine import template as tpl
 from app.engine.landmarks import LANDMARK_NAMES, read_landmarks
 from app.engine.meshes import uv_to_surface
 from app.engine.placement import place_template
+from app.engine.template import default_template
 from app.ui import synthetic
 from app.ui.selftest import settle
 from stats_library import registry
@@ -84,7 +84,7 @@ def test_clicking_the_eight_landmarks_places_the_template_as_the_engine_does(pan
     px = 1.0 / SIZE
     for name, target in example[1].items():
         assert np.abs(face.landmarks_uv[name] - target).max() < 1.5 * px, name
-    expected = place_template(tpl.default_template(), face.landmarks_uv)
+    expected = place_template(default_template(), face.landmarks_uv)
     assert np.array_equal(face.placement.vertices, expected.vertices)
     assert panel.editor.undo.count() == 8
     assert "not set" not in " ".join(panel.mark_choice.itemText(i) for i in range(8))
@@ -171,7 +171,7 @@ def test_saved_landmarks_and_placements_read_back_and_reload(panel, example, tmp
     assert panel.landmarks.text() == str(marks_file)
     _load(qtbot, panel)  # the source again, now with the saved landmarks: the TPS placement
     assert np.array_equal(panel.face.placement.vertices,
-                          place_template(tpl.default_template(), read).vertices)
+                          place_template(default_template(), read).vertices)
     assert panel.editor.undo.count() == 0
     assert panel.load_placement(placement_file)
     assert np.array_equal(panel.face.placement.vertices, edited)
@@ -215,7 +215,7 @@ def test_extraction_parameters_set_in_the_panel_reach_the_entry(panel, tmp_path,
 
 def test_moving_a_landmark_of_a_mesh_over_the_ellipsoid_reparametrizes_it(window, tmp_path, qtbot):
     head = demo.demo_head_mesh(120, 100)
-    anchors = np.stack([tpl.default_template().anchors[n] for n in LANDMARK_NAMES])
+    anchors = np.stack([default_template().anchors[n] for n in LANDMARK_NAMES])
     xyz = uv_to_surface(np.asarray(head.vertices), np.asarray(head.faces), np.asarray(head.visual.uv),
                         anchors)
     path = tmp_path / "head.ply"

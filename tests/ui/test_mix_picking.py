@@ -10,7 +10,7 @@ from PySide6.QtGui import QInputDevice, QMouseEvent, QPointingDevice
 from PySide6.QtTest import QTest
 from PySide6.QtWidgets import QApplication
 
-from app.engine import conventions as cv
+from app.engine import conventions
 from app.engine.cells import region_at
 from app.engine.template import MASKED_CELL
 from app.ui import synthetic
@@ -93,7 +93,7 @@ def _map_point(window, region: str) -> tuple[float, float]:
     placement, size, mv = window.session.placement, window.session.size, window.map_view
     cell = placement.template.cell_regions().index(region)
     u, v = placement.cell_centres().reshape(-1, 2)[cell]
-    row, col = cv.uv_to_pixel(u, v, size)
+    row, col = conventions.uv_to_pixel(u, v, size)
     point = mv.view.viewportTransform().map(mv.box.mapViewToScene(QPointF(float(col) + 0.5, float(row) + 0.5)))
     return point.x(), point.y()
 
@@ -124,7 +124,7 @@ def test_clicking_the_forehead_on_the_face_takes_it_from_the_assign_entry(pickin
     assert tint.shape == (session.size, session.size, 4)
     names = np.array(session.placement.template.cell_regions())
     u, v = session.placement.cell_centres().reshape(-1, 2)[list(names).index("forehead")]
-    row, col = cv.uv_to_pixel(u, v, session.size)
+    row, col = conventions.uv_to_pixel(u, v, session.size)
     assert tint[int(row), int(col), 3] > 100, "the forehead is tinted with A's colour"
     assert "A" in mixing.legend.text() and "B (default)" in mixing.legend.text() and mixing.legend.isVisible()
 

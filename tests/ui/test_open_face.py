@@ -10,9 +10,9 @@ import pytest
 from PySide6.QtWidgets import QMessageBox
 
 from app.engine import demo, export
-from app.engine import strokes as st
 from app.engine.cells import uv_to_cell_coords
 from app.engine.landmarks import LANDMARK_NAMES
+from app.engine.strokes import load_stroke_set, save_stroke_set
 from app.ui.face_form import DISPLACEMENT, MESH, PHOTO, FaceSourceForm, OpenFaceDialog
 from app.ui.selftest import settle, wait_ready
 
@@ -86,7 +86,7 @@ def test_opening_a_face_starts_an_untitled_drawing_with_the_same_statistics_and_
     stats_ref = window.session.assets.stats_ref
     window.session.replace_all(list(demo.demo_stroke_set().strokes), "demo strokes")
     exported = tmp_path / "sketch.strokes.json"
-    st.save_stroke_set(window.session.stroke_set(), exported)
+    save_stroke_set(window.session.stroke_set(), exported)
     assert window.open_face({"path": str(example[0]), "landmarks": str(example[1]), "size": 256})
     old = window.session
     for _ in range(600):
@@ -101,7 +101,7 @@ def test_opening_a_face_starts_an_untitled_drawing_with_the_same_statistics_and_
     assert not window.split_action.isEnabled(), "no split view without a mesh to show"
     assert window.width() <= window.screen().availableGeometry().width()
     window.import_strokes(exported)
-    drawn = st.load_stroke_set(exported).strokes
+    drawn = load_stroke_set(exported).strokes
     assert len(session.strokes) == len(drawn)
     for before, after in zip(drawn, session.strokes):
         cell_a, a_a, b_a = uv_to_cell_coords(source, before.points[:, :2])
@@ -139,7 +139,7 @@ def test_unsaved_strokes_are_offered_for_saving_before_another_face_opens(second
 
 
 def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(second, example, qtbot, tmp_path):
-    from app.ui import project as pj
+    from app.ui.project import read_project
 
     window = second
     window.confirm_close = False
@@ -170,5 +170,5 @@ def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(secon
         assert np.allclose(session.face.landmarks_uv[name], marks[name])
     path = tmp_path / "placed.wrinkles"
     assert window.save_to(path)
-    doc, _ = pj.read_project(path)
+    doc, _ = read_project(path)
     assert isinstance(doc["face"]["landmarks"], dict) and "placement" in doc["face"]

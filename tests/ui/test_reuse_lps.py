@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from PySide6.QtGui import QVector3D
 
-from app.engine import conventions as cv
-from app.engine import strokes as st
+from app.engine import conventions
 from app.engine.cells import uv_to_cell_coords
+from app.engine.strokes import Stroke, load_stroke_set
 from app.ui import synthetic
 from app.ui.loader import DEMO
 from app.ui.selftest import settle, wait_ready
@@ -40,11 +40,11 @@ WANTED = (("forehead", (1, 0), (0.5, 0.5)), ("glabella", (0, 1), (0.3, 0.5)), ("
 
 
 def _project(tmp_path: Path, name: str, face: dict) -> Path:
-    from app.ui import project as pj
+    from app.ui.project import PROJECT_FORMAT, PROJECT_VERSION, save_project
 
     path = tmp_path / f"{name}.wrinkles"
-    pj.save_project(path, {"format": pj.PROJECT_FORMAT, "version": pj.PROJECT_VERSION, "face": face,
-                           "statistics": DEMO, "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
+    save_project(path, {"format": PROJECT_FORMAT, "version": PROJECT_VERSION, "face": face,
+                        "statistics": DEMO, "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
     return path
 
 
@@ -75,7 +75,7 @@ def _frame_region(viewport, face, region: str) -> None:
         r, c = placement.template.cell_rc(int(cell))
         corners.append(placement.vertices[r:r + 2, c:c + 2].reshape(-1, 2))
     uv = np.concatenate(corners)
-    rows, cols = cv.uv_to_pixel(uv[:, 0], uv[:, 1], face.size)
+    rows, cols = conventions.uv_to_pixel(uv[:, 0], uv[:, 1], face.size)
     rows, cols = (np.clip(np.round(p).astype(int), 0, face.size - 1) for p in (rows, cols))
     on = face.mask[rows, cols]
     assert on.sum() >= 3, f"the {region} cells are not on the mesh"
@@ -133,7 +133,7 @@ def _longest_run(hits: dict[tuple[int, int], str], region: str, step: tuple[int,
                key=lambda r: (float(np.hypot(*(np.mean(r, axis=0) - target))), r[0]))
 
 
-def _draw(window, run: list[tuple[int, int]], samples: int = 28) -> st.Stroke:
+def _draw(window, run: list[tuple[int, int]], samples: int = 28) -> Stroke:
     """A pen contact along the run (trimmed at both ends) with rising pressure; the new stroke."""
     before = {s.id for s in window.session.strokes}
     (x0, y0), (x1, y1) = (np.array(run[0]) * GRID_PX, np.array(run[-1]) * GRID_PX)
@@ -149,10 +149,10 @@ def _draw(window, run: list[tuple[int, int]], samples: int = 28) -> st.Stroke:
 
 def _export_via_menu(window, monkeypatch, path: Path) -> None:
     """File ▸ Export stroke set… with the save dialog answered by `path`."""
-    import app.ui.main_window as mw
+    from app.ui import main_window
 
     asked = []
-    monkeypatch.setattr(mw.QFileDialog, "getSaveFileName",
+    monkeypatch.setattr(main_window.QFileDialog, "getSaveFileName",
                         staticmethod(lambda *a, **k: (asked.append(a) or str(path), "Stroke sets (*.strokes.json)")))
     file_menu = next(a.menu() for a in window.menuBar().actions() if a.text().replace("&", "") == "File")
     action = next(a for a in file_menu.actions() if a.text().replace("&", "") == "Export stroke set…")
@@ -175,7 +175,7 @@ def faces(shared_data):
 
 def test_a_stroke_set_from_the_lps_scan_lands_in_the_same_cells_on_grace_hopper(qapp, tmp_path, monkeypatch,
                                                                                 faces):
-    from app.ui import project as pj
+    from app.ui.project import read_project
 
     lps_face, gh_face = faces
     exported = tmp_path / "lps.strokes.json"
@@ -211,7 +211,7 @@ def test_a_stroke_set_from_the_lps_scan_lands_in_the_same_cells_on_grace_hopper(
         source = session.placement
 
         _export_via_menu(window, monkeypatch, exported)
-        saved = st.load_stroke_set(exported)
+        saved = load_stroke_set(exported)
         assert [s.id for s in saved.strokes] == [s.id for s in drawn]
         for a, b in zip(saved.strokes, drawn):
             np.testing.assert_allclose(a.points, b.points, atol=1e-9)
@@ -219,7 +219,7 @@ def test_a_stroke_set_from_the_lps_scan_lands_in_the_same_cells_on_grace_hopper(
                                    source.vertices, atol=1e-9)
 
         assert window.save_to(tmp_path / "lps-saved.wrinkles")
-        doc, strokes = pj.read_project(tmp_path / "lps-saved.wrinkles")
+        doc, strokes = read_project(tmp_path / "lps-saved.wrinkles")
         assert doc["face"] == lps_face, "the face's texture and load options survive a project save"
         assert len(strokes.strokes) == len(drawn)
     finally:
@@ -257,7 +257,7 @@ def test_a_stroke_set_from_the_lps_scan_lands_in_the_same_cells_on_grace_hopper(
         near = np.ones(changed.shape, dtype=bool)
         reach = float(other.session.synth.reach.max()) + 2.0
         for stroke in moved:
-            rows, cols = cv.uv_to_pixel(stroke.points[:, 0], stroke.points[:, 1], GH_SIZE)
+            rows, cols = conventions.uv_to_pixel(stroke.points[:, 0], stroke.points[:, 1], GH_SIZE)
             rows, cols = np.round(rows).astype(int), np.round(cols).astype(int)
             grown = ndimage.binary_dilation(changed, iterations=2)
             assert grown[rows, cols].mean() > 0.8, f"no wrinkle along imported stroke {stroke.id}"

@@ -10,7 +10,7 @@ from PySide6.QtCore import QEvent, QPoint, QPointF, Qt
 from PySide6.QtGui import QImage
 from PySide6.QtTest import QTest
 
-from app.engine import conventions as cv
+from app.engine import conventions
 from app.ui import synthetic
 from app.ui.selftest import settle, stroke_path
 
@@ -122,8 +122,8 @@ def test_drawing_on_the_2d_map_view_makes_a_stroke_at_the_right_uv(window):
         strokes = window.session.strokes
         assert len(strokes) == 1
         tol = 1.5 * size / mv.box.width() / size + 1.0 / size  # a canvas pixel plus a texel, in UV
-        u0, v0 = cv.pixel_to_uv(row, cols[0], size)
-        u1, v1 = cv.pixel_to_uv(row, cols[-1], size)
+        u0, v0 = conventions.pixel_to_uv(row, cols[0], size)
+        u1, v1 = conventions.pixel_to_uv(row, cols[-1], size)
         assert strokes[0].points[0, :2] == pytest.approx((u0, v0), abs=tol)
         assert strokes[0].points[-1, :2] == pytest.approx((u1, v1), abs=tol)
         assert strokes[0].points[-1, 2] > strokes[0].points[0, 2]
@@ -139,7 +139,7 @@ def test_drawing_on_the_2d_map_view_makes_a_stroke_at_the_right_uv(window):
 
 
 def test_pressure_curve_edit_changes_the_map_undoably_and_is_saved(window, tmp_path):
-    from app.ui import project as pj
+    from app.ui.project import read_project
 
     _draw(window)
     session = window.session
@@ -161,7 +161,7 @@ def test_pressure_curve_edit_changes_the_map_undoably_and_is_saved(window, tmp_p
     window.panel.spacing.setValue(2.5)
     path = tmp_path / "curve.wrinkles"
     assert window.save_to(path)
-    settings = pj.read_project(path)[0]["settings"]
+    settings = read_project(path)[0]["settings"]
     assert settings["smoothing"] == pytest.approx(0.3) and settings["spacing_px"] == 2.5
     assert window._saved_curve(settings) == session.synth.curve
 
@@ -204,15 +204,15 @@ def test_approximate_face_is_flagged_in_title_and_status_bar(window):
 
 @pytest.mark.skipif(not PHOTO.is_dir(), reason="needs ../shared/data/photo_gracehopper")
 def test_a_photo_face_opens_map_only_flagged_approximate_and_drawable_in_2d(qapp, tmp_path):
-    from app.ui import project as pj
     from app.ui.main_window import MainWindow
+    from app.ui.project import PROJECT_FORMAT, save_project
     from app.ui.selftest import wait_ready
 
     project = tmp_path / "photo.wrinkles"
     face = {"path": str(PHOTO / "grace_hopper.jpg"), "landmarks": str(PHOTO_LANDMARKS),
             "size": 256, "photo": True}
-    pj.save_project(project, {"format": pj.PROJECT_FORMAT, "version": 1, "face": face, "statistics": "demo",
-                              "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
+    save_project(project, {"format": PROJECT_FORMAT, "version": 1, "face": face, "statistics": "demo",
+                           "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
     window = MainWindow(project, recovery=False)
     window.show()
     try:

@@ -18,9 +18,9 @@ from PySide6.QtGui import (
 from PySide6.QtWidgets import QApplication
 
 from app.engine import demo, export, imagefiles
-from app.engine import strokes as st
 from app.engine.cells import uv_to_cell_coords
 from app.engine.placement import identity_placement
+from app.engine.strokes import load_stroke_set, save_stroke_set
 from app.ui.loader import DEMO
 from app.ui.selftest import settle, wait_ready
 from stats_library import registry
@@ -173,19 +173,19 @@ def test_export_dialog_writes_files_that_read_back(qtbot, window, tmp_path):
 
 
 def test_a_stroke_set_exported_here_lands_in_the_same_cells_on_a_face_placed_differently(window, tmp_path, example):
-    from app.ui import project as pj
     from app.ui.main_window import MainWindow
+    from app.ui.project import PROJECT_FORMAT, save_project
 
     session = window.session
     session.replace_all(list(demo.demo_stroke_set().strokes), "demo strokes")
     exported = tmp_path / "sketch.strokes.json"
-    st.save_stroke_set(session.stroke_set(), exported)
+    save_stroke_set(session.stroke_set(), exported)
     session.undo.setIndex(0)
     source = session.placement
     project = tmp_path / "other.wrinkles"
     face = {"path": str(example[0]), "landmarks": str(example[1]), "size": 256}
-    pj.save_project(project, {"format": pj.PROJECT_FORMAT, "version": 1, "face": face, "statistics": DEMO,
-                              "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
+    save_project(project, {"format": PROJECT_FORMAT, "version": 1, "face": face, "statistics": DEMO,
+                           "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
     other = MainWindow(project, recovery=False)
     other.show()
     try:
@@ -194,7 +194,7 @@ def test_a_stroke_set_exported_here_lands_in_the_same_cells_on_a_face_placed_dif
         assert not np.allclose(target.vertices, source.vertices, atol=1e-3)
         other.import_strokes(exported)
         settle(20)
-        drawn = st.load_stroke_set(exported).strokes
+        drawn = load_stroke_set(exported).strokes
         assert [s.id for s in other.session.strokes] == [s.id for s in drawn]
         for before, after in zip(drawn, other.session.strokes):
             cell_a, a_a, b_a = uv_to_cell_coords(source, before.points[:, :2])
