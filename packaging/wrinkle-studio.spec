@@ -4,7 +4,8 @@
 # Build with `bash packaging/build.sh` (or `pyinstaller packaging/wrinkle-studio.spec` from the
 # repository root). What it bundles and why:
 # - the app and the statistics library, every submodule (Qt windows and store plugins are
-#   imported lazily, so the import scan alone would miss some);
+#   imported lazily, so the import scan alone would miss some), and imagecodecs' PNG codec
+#   (libpng; imagecodecs imports its codecs lazily, so the scan would miss it);
 # - PySide6's Qt plugins through PyInstaller's own PySide6 hooks: on Linux `platforms/`
 #   (xcb, offscreen, wayland), `xcbglintegrations/`, `imageformats/`, `platformthemes/`,
 #   `iconengines/`; this spec fails the build when xcb or the image formats are missing;
@@ -35,7 +36,9 @@ datas = [
 ]
 datas += [(str(p), "app/engine") for p in sorted((REPO / "app" / "engine").glob("*.py"))]
 
-hiddenimports = collect_submodules("app") + collect_submodules("stats_library")
+# imagecodecs loads each codec lazily: only libpng's (`_png`, with the helpers it imports) is used.
+hiddenimports = (collect_submodules("app") + collect_submodules("stats_library")
+                 + ["imagecodecs._png", "imagecodecs._shared", "imagecodecs._shared_cython"])
 excludes = ["dask", "distributed", "tkinter", "pytest", "pytestqt", "IPython", "matplotlib", "pandas",
             "PySide6.QtWebEngineCore", "PySide6.QtQuick", "PySide6.QtQml", "PySide6.Qt3DCore", "PyQt5", "PyQt6"]
 

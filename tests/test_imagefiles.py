@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from pathlib import Path
@@ -286,11 +287,11 @@ def _rewrite_ihdr(tmp_path: Path, name: str, depth: int, ctype: int, interlace: 
     return path
 
 
-def test_interlaced_png_refused(tmp_path):
-    path = _rewrite_ihdr(tmp_path, "adam7.png", 16, 2, interlace=1)
+def test_unknown_interlace_method(tmp_path):
+    path = _rewrite_ihdr(tmp_path, "method2.png", 16, 2, interlace=2)
     with pytest.raises(ImageFileError) as excinfo:
         read_image(path)
-    _assert_one_clear_message(excinfo, path, "interlaced")
+    _assert_one_clear_message(excinfo, path, "interlace method")
 
 
 def test_unsupported_bit_depth(tmp_path):
@@ -399,3 +400,325 @@ def test_failed_exr_write_keeps_target(tmp_path, monkeypatch):
 def test_write_into_missing_folder(tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         write_png16(tmp_path / "nope" / "a.png", np.zeros((4, 4)))
+
+
+# ----------------------------------------------------------------------------- PNG layout and kinds
+
+
+def _chunks(data: bytes) -> list[tuple[bytes, bytes]]:
+    pos, out = 8, []
+    while pos < len(data):
+        length, ctype = struct.unpack(">I4s", data[pos:pos + 8])
+        out.append((ctype, data[pos + 8:pos + 8 + length]))
+        pos += 12 + length
+    return out
+
+
+def _reference_decode(data: bytes) -> np.ndarray:
+    """Samples of a non-interlaced 8/16-bit grey/GA/RGB/RGBA PNG, unfiltered in plain Python."""
+    chunks = _chunks(data)
+    w, h, depth, ctype, _, _, interlace = struct.unpack(">IIBBBBB", chunks[0][1])
+    assert interlace == 0
+    channels = {0: 1, 4: 2, 2: 3, 6: 4}[ctype]
+    bpp = channels * depth // 8
+    raw = zlib.decompress(b"".join(body for name, body in chunks if name == b"IDAT"))
+    stride = w * bpp
+    prev = [0] * stride
+    rows = []
+    for r in range(h):
+        line = raw[r * (stride + 1):(r + 1) * (stride + 1)]
+        ftype, cur = line[0], list(line[1:])
+        for i in range(stride):
+            a = cur[i - bpp] if i >= bpp else 0
+            b = prev[i]
+            c = prev[i - bpp] if i >= bpp else 0
+            if ftype == 1:
+                cur[i] = (cur[i] + a) & 0xFF
+            elif ftype == 2:
+                cur[i] = (cur[i] + b) & 0xFF
+            elif ftype == 3:
+                cur[i] = (cur[i] + (a + b) // 2) & 0xFF
+            elif ftype == 4:
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                cur[i] = (cur[i] + (a if (pa <= pb and pa <= pc) else (b if pb <= pc else c))) & 0xFF
+        rows.append(cur)
+        prev = cur
+    samples = np.frombuffer(bytes(sum(rows, [])), dtype=">u2" if depth == 16 else np.uint8)
+    return samples.reshape((h, w) if channels == 1 else (h, w, channels)).astype(np.int64)
+
+
+@pytest.mark.parametrize("channels,color_type", [(1, 0), (2, 4), (3, 2), (4, 6)])
+@pytest.mark.parametrize("depth", [8, 16])
+def test_written_png_kinds(channels, color_type, depth):
+    """Grey, grey+alpha, RGB, RGBA at 8 and 16 bits: the IHDR says so and a plain decoder of the
+    file's bytes finds the exact samples (big-endian 16-bit), whatever filters libpng chose."""
+    top = 65535 if depth == 16 else 255
+    shape = (29, 31) if channels == 1 else (29, 31, channels)
+    ints = np.rint(_noisy_gradient(29, 31, channels, noise=0.2) * top).astype(np.int64)
+    assert ints.shape == shape
+    data = imagefiles.encode_png(ints / top, depth)
+    ihdr = _chunks(data)[0]
+    assert ihdr[0] == b"IHDR"
+    assert struct.unpack(">IIBBBBB", ihdr[1]) == (31, 29, depth, color_type, 0, 0, 0)
+    np.testing.assert_array_equal(_reference_decode(data), ints)
+    if channels in (3, 4):
+        with Image.open(io.BytesIO(data)) as im:  # Pillow keeps the high byte of 16-bit colour
+            np.testing.assert_array_equal(np.asarray(im), ints >> 8 if depth == 16 else ints)
+
+
+def test_png16_rgb_normal_map_round_trip(tmp_path):
+    """A 16-bit RGB map (the normal-map export) comes back bit-exact, not Pillow's 8 bits."""
+    ints = RNG.integers(0, 65536, size=(64, 48, 3))
+    path = tmp_path / "normal.png"
+    write_png16(path, ints.astype(np.uint16))
+    back = read_image(path)
+    np.testing.assert_array_equal(np.rint(back.astype(np.float64) * 65535), ints)
+    assert len({int(v) & 0xFF for v in ints.ravel()[:1000]}) > 1  # low bytes matter here
+
+
+def test_png_text_chunks_layout_and_pillow(tmp_path):
+    path = tmp_path / "height.png"
+    text = {"height:scale": "0.0123", "height:midpoint": "-1.5", "Source": "Lee Perry-Smith, CC BY 3.0 ©",
+            "source": "лицо — normal.png"}
+    write_png16(path, _noisy_gradient(16, 16, 1), text=text)
+    names = [name for name, _ in _chunks(path.read_bytes())]
+    assert names[0] == b"IHDR" and names[1:5] == [b"tEXt"] * 3 + [b"iTXt"] and names[-1] == b"IEND"
+    assert names.index(b"IDAT") > 4
+    assert read_png_text(path) == text
+    with Image.open(path) as im:
+        assert im.text == text
+
+
+def test_reads_text_written_by_pillow(tmp_path):
+    from PIL.PngImagePlugin import PngInfo
+
+    info = PngInfo()
+    info.add_text("Source", "Grace Hopper, public domain")
+    info.add_text("scale", "0.25")
+    info.add_text("packed", "0.5 " * 100, zip=True)
+    info.add_itxt("note", "ﬁnal — ok", lang="en", tkey="Note")
+    info.add_itxt("zipped", "😀 " * 50, zip=True)
+    path = tmp_path / "pillow_text.png"
+    Image.fromarray(np.zeros((4, 4), np.uint8)).save(path, pnginfo=info)
+    assert {name for name, _ in _chunks(path.read_bytes())} >= {b"tEXt", b"zTXt", b"iTXt"}
+    assert read_png_text(path) == {"Source": "Grace Hopper, public domain", "scale": "0.25",
+                                   "packed": "0.5 " * 100, "note": "ﬁnal — ok", "zipped": "😀 " * 50}
+
+
+def test_huge_compressed_text_refused(tmp_path):
+    data = imagefiles.encode_png(np.zeros((4, 4)), 8)
+    bomb = _chunk(b"zTXt", b"bomb\x00\x00" + zlib.compress(b" " * (4 << 20), 9))
+    path = tmp_path / "text_bomb.png"
+    path.write_bytes(data[:33] + bomb + data[33:])
+    with pytest.raises(ImageFileError) as excinfo:
+        read_png_text(path)
+    _assert_one_clear_message(excinfo, path, "larger than")
+    assert read_image(path).shape == (4, 4)
+
+
+@pytest.mark.parametrize("key,value", [("", "x"), ("k" * 80, "x"), ("a\x00b", "x"), ("key", "a\x00b"),
+                                       ("ключ", "x")])
+def test_bad_png_text_refused(tmp_path, key, value):
+    path = tmp_path / "bad_text.png"
+    with pytest.raises(ValueError, match="PNG text"):
+        write_png16(path, np.zeros((4, 4)), text={key: value})
+    assert not path.exists()
+
+
+PASSES = [(0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2)]
+"""Adam7: (x0, y0, dx, dy) of each pass."""
+
+
+def _png_interlaced(samples: np.ndarray, depth: int) -> bytes:
+    """An Adam7-interlaced PNG of integer samples (filter None), written in plain Python."""
+    h, w = samples.shape[:2]
+    channels = 1 if samples.ndim == 2 else samples.shape[2]
+    raw = bytearray()
+    for x0, y0, dx, dy in PASSES:
+        sub = samples[y0::dy, x0::dx]
+        if sub.size == 0:
+            continue
+        rows = np.ascontiguousarray(sub.astype(">u2" if depth == 16 else np.uint8)).view(np.uint8)
+        for row in rows.reshape(sub.shape[0], -1):
+            raw += b"\x00" + row.tobytes()
+    ihdr = struct.pack(">IIBBBBB", w, h, depth, {1: 0, 2: 4, 3: 2, 4: 6}[channels], 0, 0, 1)
+    return (imagefiles.PNG_SIGNATURE + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(bytes(raw)))
+            + _chunk(b"IEND", b""))
+
+
+@pytest.mark.parametrize("shape,depth", [((13, 11, 3), 16), ((13, 11), 16), ((20, 17), 8),
+                                         ((9, 5, 4), 8), ((7, 3, 2), 16), ((1, 1, 3), 8), ((3, 2), 8)])
+def test_reads_interlaced_png(tmp_path, shape, depth, capfd):
+    top = 65535 if depth == 16 else 255
+    ints = RNG.integers(0, top + 1, size=shape)
+    path = tmp_path / "adam7.png"
+    path.write_bytes(_png_interlaced(ints, depth))
+    back = read_image(path)
+    assert back.shape == shape
+    np.testing.assert_array_equal(np.rint(back.astype(np.float64) * top), ints)
+    if depth == 8:
+        with Image.open(path) as im:
+            np.testing.assert_array_equal(np.asarray(im), ints)
+    assert capfd.readouterr().err == ""  # libpng's false "Interlace handling" warning is dropped
+
+
+def test_low_depth_and_transparency_pngs_written_by_pillow(tmp_path):
+    """1-bit grey → 0/1; palette + tRNS → RGBA; a grey/RGB tRNS is ignored (no alpha added)."""
+    bits = RNG.integers(0, 2, size=(9, 21)).astype(bool)
+    Image.fromarray(bits).save(tmp_path / "bits.png")
+    np.testing.assert_array_equal(read_image(tmp_path / "bits.png"), bits.astype(np.float32))
+
+    ints = RNG.integers(0, 256, size=(12, 10, 3)).astype(np.uint8)
+    palette = Image.fromarray(ints).quantize(8)
+    palette.save(tmp_path / "palette_trns.png", transparency=2)
+    with Image.open(tmp_path / "palette_trns.png") as im:
+        ref = np.asarray(im.convert("RGBA")) / 255.0
+    back = read_image(tmp_path / "palette_trns.png")
+    assert back.shape == (12, 10, 4)
+    np.testing.assert_allclose(back, ref, atol=1e-7)
+
+    grey = ints[..., 0]
+    Image.fromarray(grey).save(tmp_path / "grey_trns.png", transparency=int(grey[0, 0]))
+    Image.fromarray(ints).save(tmp_path / "rgb_trns.png", transparency=tuple(int(v) for v in ints[0, 0]))
+    assert b"tRNS" in (tmp_path / "grey_trns.png").read_bytes()
+    np.testing.assert_array_equal(read_image(tmp_path / "grey_trns.png"), grey / np.float32(255))
+    np.testing.assert_array_equal(read_image(tmp_path / "rgb_trns.png"), ints / np.float32(255))
+
+
+# ----------------------------------------------------------------------------- pixel limits
+
+
+def _grey_png_stream(width: int, height: int, rows_per_block: int = 1000) -> bytes:
+    """The zlib stream of a black 8-bit grey image, compressed once per block of rows: each block
+    ends in a full flush (no back-references across it), so the same bytes repeat validly."""
+    assert height % rows_per_block == 0
+    block = bytes(width + 1) * rows_per_block  # filter None + zeros, row after row
+    deflate = zlib.compressobj(9, zlib.DEFLATED, -15)
+    body = deflate.compress(block) + deflate.flush(zlib.Z_FULL_FLUSH)
+    adler = 1
+    for _ in range(height // rows_per_block):
+        adler = zlib.adler32(block, adler)
+    final = zlib.compressobj(9, zlib.DEFLATED, -15).flush()
+    return b"\x78\xda" + body * (height // rows_per_block) + final + struct.pack(">I", adler)
+
+
+@pytest.fixture(scope="session")
+def bomb_png(tmp_path_factory) -> Path:
+    """A real, valid 30000² PNG (900 M pixels, < 1 MB on disk)."""
+    path = tmp_path_factory.mktemp("bomb") / "bomb.png"
+    ihdr = struct.pack(">IIBBBBB", 30000, 30000, 8, 0, 0, 0, 0)
+    path.write_bytes(imagefiles.PNG_SIGNATURE + _chunk(b"IHDR", ihdr)
+                     + _chunk(b"IDAT", _grey_png_stream(30000, 30000)) + _chunk(b"IEND", b""))
+    return path
+
+
+def test_bomb_fixture_is_a_valid_png(bomb_png):
+    assert bomb_png.stat().st_size < 2_000_000
+    assert struct.unpack(">II", bomb_png.read_bytes()[16:24]) == (30000, 30000)
+    stream = b"".join(body for name, body in _chunks(bomb_png.read_bytes()) if name == b"IDAT")
+    inflater = zlib.decompressobj()
+    head = inflater.decompress(stream, 3 * 30001)
+    assert head == bytes(3 * 30001)  # rows of filter 0 and black pixels
+
+
+def _assert_refused_small(path: Path, read, monkeypatch) -> str:
+    """`read(path)` refuses with the limit message, never calls a decoder, allocates little."""
+    import tracemalloc
+
+    def no_decoding(*args, **kwargs):
+        raise AssertionError("the decoder ran")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(imagefiles.imagecodecs, "png_decode", no_decoding)
+        patch.setattr(Image.Image, "load", no_decoding)
+        tracemalloc.start()
+        try:
+            with pytest.raises(ImageFileError) as excinfo:
+                read(path)
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+    assert peak < 16 << 20
+    _assert_one_clear_message(excinfo, path, "more than the limit of")
+    return str(excinfo.value)
+
+
+def test_png_bomb_refused_from_its_header(bomb_png, monkeypatch):
+    message = _assert_refused_small(bomb_png, read_image, monkeypatch)
+    assert "30000×30000 pixels" in message and "16384×16384 (268,435,456 pixels)" in message
+
+
+def test_png_limit_boundary_and_override(tmp_path):
+    path = tmp_path / "small.png"
+    write_png8(path, np.zeros((10, 30)))
+    assert read_image(path, max_pixels=300).shape == (10, 30)
+    with pytest.raises(ImageFileError, match=r"10 pixels, more than the limit of 299 pixels"):
+        read_image(path, max_pixels=299)
+    imagefiles.set_max_pixels(17 * 17)
+    try:
+        assert imagefiles.max_pixels() == 289
+        with pytest.raises(ImageFileError, match=r"30×10 pixels, more than the limit of 17×17 \(289 pixels\)"):
+            read_image(path)
+    finally:
+        imagefiles.set_max_pixels(None)
+    assert imagefiles.max_pixels() == imagefiles.DEFAULT_MAX_PIXELS == 16384 ** 2
+    for bad in (0, -5, 2.5, "many"):
+        with pytest.raises(ValueError, match="pixel limit"):
+            imagefiles.set_max_pixels(bad)
+
+
+def _jpeg_declaring(tmp_path: Path, width: int, height: int) -> Path:
+    """A small real JPEG whose SOF0 header is patched to declare width × height."""
+    src = io.BytesIO()
+    Image.fromarray(np.zeros((16, 16, 3), np.uint8)).save(src, format="JPEG")
+    data = bytearray(src.getvalue())
+    sof = data.index(b"\xff\xc0")
+    data[sof + 5:sof + 9] = struct.pack(">HH", height, width)
+    path = tmp_path / f"declares_{width}x{height}.jpg"
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_jpeg_bomb_refused(tmp_path, monkeypatch):
+    """Pillow's own DecompressionBombError (30000² > twice its 89 M limit) reads like ours."""
+    path = _jpeg_declaring(tmp_path, 30000, 30000)
+    message = _assert_refused_small(path, read_image, monkeypatch)
+    pillow_limit = 2 * Image.MAX_IMAGE_PIXELS
+    assert "900,000,000 pixels" in message and f"limit of {pillow_limit:,} pixels" in message
+
+
+def test_jpeg_limit_checked_before_loading(tmp_path, monkeypatch):
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", None)  # only the project's own check is left
+    path = _jpeg_declaring(tmp_path, 30000, 30000)
+    message = _assert_refused_small(path, read_image, monkeypatch)
+    assert "30000×30000 pixels" in message and "16384×16384" in message
+    small = tmp_path / "small.jpg"
+    Image.fromarray(np.zeros((20, 20), np.uint8)).save(small)
+    with pytest.raises(ImageFileError, match=r"20×20 pixels, more than the limit of 399 pixels"):
+        read_image(small, max_pixels=399)
+    assert read_image(small, max_pixels=400).shape == (20, 20)
+
+
+def test_exr_bomb_refused_from_its_header(tmp_path, monkeypatch):
+    write_exr(tmp_path / "small.exr", np.zeros((16, 16), np.float32))
+    box = struct.pack("<iiii", 0, 0, 15, 15)
+    data = (tmp_path / "small.exr").read_bytes()
+    assert data.count(box) == 2  # dataWindow and displayWindow
+    path = tmp_path / "bomb.exr"
+    path.write_bytes(data.replace(box, struct.pack("<iiii", 0, 0, 29999, 29999)))
+
+    def no_pixels(name, *args, **kwargs):
+        if not kwargs.get("header_only"):
+            raise AssertionError("the pixels were read")
+        return real_file(name, *args, **kwargs)
+
+    real_file = OpenEXR.File
+    monkeypatch.setattr(OpenEXR, "File", no_pixels)
+    with pytest.raises(ImageFileError) as excinfo:
+        read_image(path)
+    _assert_one_clear_message(excinfo, path, "30000×30000 pixels, more than the limit of 16384×16384")
+    monkeypatch.undo()
+    with pytest.raises(ImageFileError, match="more than the limit of 255 pixels"):
+        read_image(tmp_path / "small.exr", max_pixels=255)
+    assert read_image(tmp_path / "small.exr", max_pixels=256).shape == (16, 16)

@@ -1,23 +1,32 @@
 """Reading and writing image files: the one place in the engine that touches pixels on disk.
 
 `read_image` returns float32 arrays, `(H, W)` for one channel and `(H, W, C)` otherwise:
-integer formats scaled to [0, 1] (÷255 or ÷65535), EXR values as stored. PNG is decoded
-here (Pillow truncates 16-bit colour PNGs to 8 bits), JPEG and other raster formats go
-through Pillow, EXR through the OpenEXR 3.x bindings. Writers are atomic (write beside the
-target, then rename) so a failed write never leaves a half-written file or clobbers the old
-one. Every read failure raises one `ImageFileError` whose message names the file and the
-problem.
+integer formats scaled to [0, 1] (÷255 or ÷65535), EXR values as stored. PNG goes through
+libpng (the `imagecodecs` package; Pillow truncates 16-bit colour PNGs to 8 bits), JPEG and
+other raster formats through Pillow, EXR through the OpenEXR 3.x bindings. The PNG chunks
+around libpng's pixels (the tEXt metadata, the IHDR checked before decoding) are read and
+written here. Every reader takes the image size from the file's header and refuses an image
+of more than `DEFAULT_MAX_PIXELS` (16384² by default, see `set_max_pixels`) before decoding
+it, so a small file declaring a huge image (a decompression bomb) cannot exhaust memory.
+Writers are atomic (write beside the target, then rename) so a failed write never leaves a
+half-written file or clobbers the old one. Every read failure raises one `ImageFileError`
+whose message names the file and the problem.
 """
 
 from __future__ import annotations
 
+import logging
+import math
+import operator
 import os
+import re
 import struct
+import warnings
 import zlib
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Mapping, NamedTuple, Sequence
 
-import numba
+import imagecodecs
 import numpy as np
 
 from app.engine.atomic import atomic_path
@@ -26,18 +35,32 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 EXR_MAGIC = b"\x76\x2f\x31\x01"
 JPEG_MAGIC = b"\xff\xd8\xff"
 
-_PNG_CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}
-"""Colour type → samples per pixel for the types decoded here (gray, RGB, gray+α, RGBA)."""
-_PNG_COLOR_TYPE = {1: 0, 2: 4, 3: 2, 4: 6}
-"""Channel count → colour type written."""
+DEFAULT_MAX_PIXELS = 16384 * 16384
+"""The largest image (width × height) a reader decodes unless `set_max_pixels` says otherwise:
+a 16384² float32 RGBA array is 4 GiB."""
+_max_pixels = DEFAULT_MAX_PIXELS
+
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}
+"""Colour type → channels decoded (grey, RGB, palette → RGB or RGBA with tRNS, grey+α, RGBA)."""
 _VALID_DEPTHS = {0: (1, 2, 4, 8, 16), 2: (8, 16), 3: (1, 2, 4, 8), 4: (8, 16), 6: (8, 16)}
-_IDAT_CHUNK = 1 << 20
+_KNOWN_CRITICAL = (b"IHDR", b"PLTE", b"IDAT", b"IEND")
 
 _EXR_RESERVED = {
     "channels", "compression", "dataWindow", "displayWindow", "lineOrder",
     "pixelAspectRatio", "screenWindowCenter", "screenWindowWidth", "type",
     "tiles", "chunkCount", "name", "version",
 }
+
+
+class _DropSpuriousInterlaceWarning(logging.Filter):
+    """imagecodecs logs libpng's "Interlace handling should be turned on" for every interlaced
+    PNG although libpng then de-interlaces it correctly (a known false alarm): drop that one."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "Interlace handling should be turned on" not in record.getMessage()
+
+
+logging.getLogger("imagecodecs").addFilter(_DropSpuriousInterlaceWarning())
 
 
 class ImageFileError(ValueError):
@@ -79,37 +102,112 @@ def image_format(path: str | os.PathLike) -> str:
 # ----------------------------------------------------------------------------- reading
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
+def set_max_pixels(limit: int | None) -> None:
+    """Set the largest image (width × height) the readers decode; None restores the default.
+
+    For a whole run (e.g. a command-line option); one call can pass `max_pixels` instead.
+    """
+    global _max_pixels
+    _max_pixels = DEFAULT_MAX_PIXELS if limit is None else _checked_limit(limit)
+
+
+def max_pixels() -> int:
+    """The largest image (width × height) the readers decode now."""
+    return _max_pixels
+
+
+def _checked_limit(limit: int) -> int:
+    try:
+        value = operator.index(limit)
+    except TypeError:
+        raise ValueError(f"the pixel limit must be a whole number, not {limit!r}") from None
+    if value < 1:
+        raise ValueError(f"the pixel limit must be at least 1, not {value}")
+    return value
+
+
+def _limit_text(limit: int) -> str:
+    side = math.isqrt(limit)
+    return f"{side}×{side} ({limit:,} pixels)" if side * side == limit else f"{limit:,} pixels"
+
+
+def _check_size(path: Path, width: int, height: int, limit: int) -> None:
+    """Refuse an image of more than `limit` pixels, from its declared size."""
+    if width * height > limit:
+        raise ImageFileError(path, f"image is {width}×{height} pixels, more than the limit of "
+                                   f"{_limit_text(limit)}; not decoded")
+
+
+def read_image(path: str | os.PathLike, max_pixels: int | None = None) -> np.ndarray:
     """Read a PNG (8/16-bit), JPEG, EXR or other Pillow-readable raster as float32.
 
     Integer formats come back in [0, 1]; EXR values as stored. Shape `(H, W)` for a single
-    channel, `(H, W, C)` otherwise (gray+alpha is `C = 2`).
+    channel, `(H, W, C)` otherwise (gray+alpha is `C = 2`). An image of more than
+    `max_pixels` pixels (default: the limit of `set_max_pixels`) is refused from its header,
+    before decoding.
     """
+    limit = _max_pixels if max_pixels is None else _checked_limit(max_pixels)
     fmt = image_format(path)
     if fmt == "png":
-        return _read_png(Path(path))
+        return _read_png(Path(path), limit)
     if fmt == "exr":
-        return _read_exr(Path(path))
-    return _read_with_pillow(Path(path), fmt)
+        return _read_exr(Path(path), limit)
+    return _read_with_pillow(Path(path), fmt, limit)
 
 
 def read_png_text(path: str | os.PathLike) -> dict[str, str]:
-    """The tEXt key/value pairs of a PNG (as written by `write_png16(text=...)`)."""
+    """The text key/value pairs of a PNG: tEXt (as written by `write_png16(text=...)`), iTXt and zTXt.
+
+    Compressed text that inflates past 1 MiB is refused (metadata, not a payload).
+    """
     path = Path(path)
     if image_format(path) != "png":
         raise ImageFileError(path, "not a PNG file")
-    chunks = _png_chunks(path, _read_bytes(path))
     text: dict[str, str] = {}
-    for ctype, data in chunks:
-        if ctype == b"tEXt" and b"\x00" in data:
-            key, value = data.split(b"\x00", 1)
-            text[key.decode("latin-1")] = value.decode("latin-1")
+    for ctype, data in _png_chunks(path, _read_bytes(path)):
+        if ctype in (b"tEXt", b"zTXt", b"iTXt") and b"\x00" in data:
+            key, value = _parse_text_chunk(path, ctype, data)
+            text[key] = value
     return text
 
 
-def _read_bytes(path: Path) -> bytes:
+_MAX_TEXT = 1 << 20
+
+
+def _parse_text_chunk(path: Path, ctype: bytes, data: bytes) -> tuple[str, str]:
+    key, rest = data.split(b"\x00", 1)
+    if ctype == b"tEXt":
+        return key.decode("latin-1"), rest.decode("latin-1")
+    if ctype == b"zTXt":
+        return key.decode("latin-1"), _inflate_text(path, key, rest[1:]).decode("latin-1")
+    if len(rest) < 2 or rest[2:].count(b"\x00") < 2:
+        raise ImageFileError(path, f"corrupt PNG (iTXt chunk {key.decode('latin-1')!r} is malformed)")
+    compressed = rest[0] == 1
+    _language, _translated, value = rest[2:].split(b"\x00", 2)
+    raw = _inflate_text(path, key, value) if compressed else value
     try:
-        return path.read_bytes()
+        return key.decode("latin-1"), raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ImageFileError(path, f"corrupt PNG (iTXt {key.decode('latin-1')!r} is not UTF-8)") from exc
+
+
+def _inflate_text(path: Path, key: bytes, data: bytes) -> bytes:
+    """Decompress a zTXt/iTXt value, refusing more than `_MAX_TEXT` bytes."""
+    name = key.decode("latin-1")
+    inflater = zlib.decompressobj()
+    try:
+        raw = inflater.decompress(data, _MAX_TEXT + 1)
+    except zlib.error as exc:
+        raise ImageFileError(path, f"corrupt PNG (text {name!r} does not decompress: {exc})") from exc
+    if len(raw) > _MAX_TEXT:
+        raise ImageFileError(path, f"PNG text {name!r} is larger than {_MAX_TEXT:,} bytes; not read")
+    return raw
+
+
+def _read_bytes(path: Path, size: int = -1) -> bytes:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(size)
     except OSError as exc:
         raise ImageFileError(path, f"cannot be read ({exc.strerror or exc})") from exc
 
@@ -126,120 +224,110 @@ def _png_chunks(path: Path, data: bytes) -> list[tuple[bytes, bytes]]:
         length, ctype = struct.unpack(">I4s", data[pos:pos + 8])
         end = pos + 8 + length + 4
         if end > len(data):
-            name = ctype.decode("latin-1", "replace")
-            raise ImageFileError(path, f"truncated PNG (chunk {name} cut short)")
+            raise ImageFileError(path, f"truncated PNG (chunk {_chunk_name(ctype)} cut short)")
         body = data[pos + 8:pos + 8 + length]
         (crc,) = struct.unpack(">I", data[end - 4:end])
         if zlib.crc32(ctype + body) != crc:
-            name = ctype.decode("latin-1", "replace")
-            raise ImageFileError(path, f"corrupt PNG (CRC mismatch in chunk {name})")
+            raise ImageFileError(path, f"corrupt PNG (CRC mismatch in chunk {_chunk_name(ctype)})")
         chunks.append((ctype, body))
         pos = end
         if ctype == b"IEND":
             return chunks
 
 
-def _read_png(path: Path) -> np.ndarray:
-    chunks = _png_chunks(path, _read_bytes(path))
-    if chunks[0][0] != b"IHDR" or len(chunks[0][1]) != 13:
+def _chunk_name(ctype: bytes) -> str:
+    return ctype.decode("latin-1", "replace")
+
+
+class _PngHeader(NamedTuple):
+    width: int
+    height: int
+    depth: int
+    color_type: int
+
+
+def _png_header(path: Path, head: bytes) -> _PngHeader:
+    """The IHDR chunk (the first, at byte 8), checked: size, colour type, bit depth, methods."""
+    if not head.startswith(PNG_SIGNATURE):
+        raise ImageFileError(path, "not a PNG file (bad signature)")
+    if len(head) < 33:
+        raise ImageFileError(path, "truncated PNG (ends inside the IHDR chunk)")
+    length, ctype = struct.unpack(">I4s", head[8:16])
+    if ctype != b"IHDR" or length != 13:
         raise ImageFileError(path, "corrupt PNG (first chunk is not a valid IHDR)")
-    width, height, depth, ctype, comp, filt, interlace = struct.unpack(">IIBBBBB", chunks[0][1])
+    if zlib.crc32(head[12:29]) != struct.unpack(">I", head[29:33])[0]:
+        raise ImageFileError(path, "corrupt PNG (CRC mismatch in chunk IHDR)")
+    width, height, depth, color, comp, filt, interlace = struct.unpack(">IIBBBBB", head[16:29])
     if width == 0 or height == 0:
         raise ImageFileError(path, "PNG has zero width or height")
-    if ctype not in _VALID_DEPTHS:
-        raise ImageFileError(path, f"unsupported PNG colour type {ctype}")
-    if depth not in _VALID_DEPTHS[ctype]:
-        raise ImageFileError(path, f"unsupported PNG bit depth {depth} for colour type {ctype}")
-    if comp != 0 or filt != 0:
-        raise ImageFileError(path, "unsupported PNG compression or filter method")
-    if interlace != 0:
-        raise ImageFileError(path, "interlaced (Adam7) PNG is not supported; save it without interlacing")
-    for ctype_name, _ in chunks[1:]:
-        if ctype_name[0:1].isupper() and ctype_name not in (b"IDAT", b"IEND", b"PLTE"):
-            raise ImageFileError(path, f"PNG has unknown critical chunk {ctype_name.decode('latin-1', 'replace')}")
-    if ctype == 3 or depth < 8:
-        return _read_with_pillow(path, "png")
-
-    idat = b"".join(body for name, body in chunks if name == b"IDAT")
-    if not idat:
-        raise ImageFileError(path, "corrupt PNG (no image data)")
-    channels = _PNG_CHANNELS[ctype]
-    bpp = channels * depth // 8
-    stride = width * bpp
-    expected = height * (stride + 1)
-    decomp = zlib.decompressobj()
-    try:
-        raw = decomp.decompress(idat, expected)
-    except zlib.error as exc:
-        raise ImageFileError(path, f"corrupt PNG (bad compressed data: {exc})") from exc
-    if len(raw) < expected:
-        raise ImageFileError(path, "truncated PNG (image data is incomplete)")
-    rows = np.empty((height, stride), dtype=np.uint8)
-    bad_row = _png_unfilter(np.frombuffer(raw, dtype=np.uint8), height, stride, bpp, rows)
-    if bad_row >= 0:
-        raise ImageFileError(path, f"corrupt PNG (invalid filter type in row {bad_row})")
-    if depth == 16:
-        values = rows.view(">u2").astype(np.float32) / np.float32(65535.0)
-    else:
-        values = rows.astype(np.float32) / np.float32(255.0)
-    values = values.reshape(height, width, channels)
-    return values[:, :, 0] if channels == 1 else values
+    if width > 2**31 - 1 or height > 2**31 - 1:
+        raise ImageFileError(path, f"corrupt PNG (impossible size {width}×{height})")
+    if color not in _VALID_DEPTHS:
+        raise ImageFileError(path, f"unsupported PNG colour type {color}")
+    if depth not in _VALID_DEPTHS[color]:
+        raise ImageFileError(path, f"unsupported PNG bit depth {depth} for colour type {color}")
+    if comp != 0 or filt != 0 or interlace not in (0, 1):
+        raise ImageFileError(path, "unsupported PNG compression, filter or interlace method")
+    return _PngHeader(width, height, depth, color)
 
 
-@numba.njit(cache=True)
-def _png_unfilter(data, height, stride, bpp, out):
-    """Undo the PNG row filters (None/Sub/Up/Average/Paeth) into `out` (H, stride) uint8.
+def _read_png(path: Path, limit: int) -> np.ndarray:
+    """Check the IHDR against `limit` (reading 33 bytes), then the chunks, then decode with libpng.
 
-    Returns -1 on success, else the index of the first row with an invalid filter type.
+    tRNS of a grey or RGB image is dropped (a mask or a normal map has no transparent colour;
+    libpng would add an alpha channel), palettes become RGB (RGBA with tRNS), 1/2/4-bit grey
+    is scaled to 8 bits, Adam7 interlacing is undone.
     """
-    pos = 0
-    for r in range(height):
-        ftype = data[pos]
-        pos += 1
-        if ftype > 4:
-            return r
-        for i in range(stride):
-            x = np.int32(data[pos + i])
-            a = np.int32(out[r, i - bpp]) if i >= bpp else np.int32(0)
-            b = np.int32(out[r - 1, i]) if r > 0 else np.int32(0)
-            if ftype == 0:
-                v = x
-            elif ftype == 1:
-                v = x + a
-            elif ftype == 2:
-                v = x + b
-            elif ftype == 3:
-                v = x + ((a + b) >> 1)
-            else:
-                c = np.int32(out[r - 1, i - bpp]) if (r > 0 and i >= bpp) else np.int32(0)
-                p = a + b - c
-                pa = abs(p - a)
-                pb = abs(p - b)
-                pc = abs(p - c)
-                if pa <= pb and pa <= pc:
-                    v = x + a
-                elif pb <= pc:
-                    v = x + b
-                else:
-                    v = x + c
-            out[r, i] = np.uint8(v & 0xFF)
-        pos += stride
-    return -1
+    header = _png_header(path, _read_bytes(path, 33))
+    _check_size(path, header.width, header.height, limit)
+    data = _read_bytes(path)
+    chunks = _png_chunks(path, data)
+    for ctype, _ in chunks[1:]:
+        if ctype[0:1].isupper() and ctype not in _KNOWN_CRITICAL:
+            raise ImageFileError(path, f"PNG has unknown critical chunk {_chunk_name(ctype)}")
+    if not any(ctype == b"IDAT" for ctype, _ in chunks):
+        raise ImageFileError(path, "corrupt PNG (no image data)")
+    if header.color_type in (0, 2) and any(ctype == b"tRNS" for ctype, _ in chunks):
+        data = PNG_SIGNATURE + b"".join(_chunk(ctype, body) for ctype, body in chunks if ctype != b"tRNS")
+    try:
+        samples = imagecodecs.png_decode(data)
+    except (RuntimeError, ValueError) as exc:  # imagecodecs.PngError is a RuntimeError
+        raise ImageFileError(path, f"truncated or corrupt PNG ({_first_line(exc)})") from exc
+    channels = _PNG_CHANNELS[header.color_type]
+    if header.color_type == 3 and any(ctype == b"tRNS" for ctype, _ in chunks):
+        channels = 4
+    expected = (header.height, header.width) + ((channels,) if channels > 1 else ())
+    if samples.shape != expected:
+        raise ImageFileError(path, f"corrupt PNG (decoded {samples.shape}, the header says {expected})")
+    top = np.float32(65535.0 if samples.dtype == np.uint16 else 255.0)
+    return samples.astype(np.float32) / top
 
 
-def _read_with_pillow(path: Path, fmt: str) -> np.ndarray:
-    """JPEG, palette/low-depth PNG and other raster formats Pillow knows, as float32."""
+def _read_with_pillow(path: Path, fmt: str, limit: int) -> np.ndarray:
+    """JPEG and other raster formats Pillow knows, as float32; the size is checked before loading.
+
+    Pillow refuses images of more than twice its own `MAX_IMAGE_PIXELS` when opening them, so
+    the limit here is the smaller of the two, and both refusals read the same.
+    """
     from PIL import Image, UnidentifiedImageError
 
+    if Image.MAX_IMAGE_PIXELS:
+        limit = min(limit, 2 * int(Image.MAX_IMAGE_PIXELS))
     try:
-        with Image.open(path) as im:
-            im.load()
-            return _pillow_to_array(path, im)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(path) as im:
+                _check_size(path, im.width, im.height, limit)
+                im.load()
+                return _pillow_to_array(path, im)
     except UnidentifiedImageError as exc:
         what = "a JPEG image Pillow cannot read" if fmt == "jpeg" else "not an image (unrecognised format; expected PNG, JPEG or EXR)"
         raise ImageFileError(path, what) from exc
     except Image.DecompressionBombError as exc:
-        raise ImageFileError(path, f"image is too large ({exc})") from exc
+        size = re.search(r"\((\d+) pixels\)", str(exc))
+        declared = f"{int(size.group(1)):,} pixels" if size else "too many pixels"
+        raise ImageFileError(path, f"image is {declared}, more than the limit of {_limit_text(limit)}; "
+                                   "not decoded") from exc
     except (OSError, SyntaxError, ValueError, EOFError) as exc:
         if isinstance(exc, ImageFileError):
             raise
@@ -269,9 +357,12 @@ def _pillow_to_array(path: Path, im) -> np.ndarray:
     return np.asarray(im, dtype=np.uint8).astype(np.float32) / np.float32(255.0)
 
 
-def _read_exr(path: Path) -> np.ndarray:
+def _read_exr(path: Path, limit: int) -> np.ndarray:
+    """The header first (its data window against `limit`), then the pixels."""
     import OpenEXR
 
+    (x0, y0), (x1, y1) = read_exr_header(path)["dataWindow"]
+    _check_size(path, int(x1) - int(x0) + 1, int(y1) - int(y0) + 1, limit)
     try:
         with OpenEXR.File(str(path)) as f:
             channels = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
@@ -357,8 +448,8 @@ def encode_png(array: np.ndarray, depth: int = 16, text: Mapping[str, str] | Non
                name: str = "<array>") -> bytes:
     """The bytes of a PNG of `array` (floats in [0, 1], or uint8/uint16 samples) at depth 8 or 16.
 
-    Each row uses the None, Sub or Up filter, whichever has the smallest sum of absolute
-    (signed) bytes — the usual heuristic; compressed with zlib level 6.
+    libpng encodes the pixels (its adaptive row filters, zlib level 6); `text` becomes tEXt
+    chunks (iTXt for values that are not Latin-1) right after the IHDR.
     """
     a = np.asarray(array)
     if a.ndim == 3 and a.shape[2] == 1:
@@ -373,43 +464,28 @@ def encode_png(array: np.ndarray, depth: int = 16, text: Mapping[str, str] | Non
     a = a.astype(np.float64, copy=False)
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name}: cannot write NaN or infinite values as PNG")
-    height, width = a.shape[:2]
-    channels = 1 if a.ndim == 2 else a.shape[2]
     top = 65535 if depth == 16 else 255
-    ints = np.rint(np.clip(a, 0.0, 1.0) * top)
-    samples = ints.astype(">u2" if depth == 16 else np.uint8)
-    rows = np.ascontiguousarray(samples).view(np.uint8).reshape(height, -1)
-    bpp = channels * depth // 8
-
-    sub = rows.copy()
-    sub[:, bpp:] -= rows[:, :-bpp]
-    up = rows.copy()
-    up[1:] -= rows[:-1]
-    candidates = (rows, sub, up)
-    scores = np.stack([_filter_score(c) for c in candidates])
-    choice = np.argmin(scores, axis=0)
-    filtered = np.empty((height, rows.shape[1] + 1), dtype=np.uint8)
-    filtered[:, 0] = choice
-    filtered[:, 1:] = rows
-    for ftype in (1, 2):
-        chosen = choice == ftype
-        filtered[chosen, 1:] = candidates[ftype][chosen]
-    compressed = zlib.compress(filtered.tobytes(), 6)
-
-    out = [PNG_SIGNATURE, _chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, depth,
-                                                      _PNG_COLOR_TYPE[channels], 0, 0, 0))]
-    for key, value in (text or {}).items():
-        out.append(_chunk(b"tEXt", str(key).encode("latin-1") + b"\x00" + str(value).encode("latin-1")))
-    for start in range(0, len(compressed), _IDAT_CHUNK):
-        out.append(_chunk(b"IDAT", compressed[start:start + _IDAT_CHUNK]))
-    out.append(_chunk(b"IEND", b""))
-    return b"".join(out)
+    samples = np.rint(np.clip(a, 0.0, 1.0) * top).astype(np.uint16 if depth == 16 else np.uint8)
+    chunks = b"".join(_text_chunk(name, key, value) for key, value in (text or {}).items())
+    png = imagecodecs.png_encode(samples, level=6)
+    ihdr_end = len(PNG_SIGNATURE) + 8 + 13 + 4
+    return png[:ihdr_end] + chunks + png[ihdr_end:]
 
 
-def _filter_score(filtered_rows: np.ndarray) -> np.ndarray:
-    """Per-row sum of |byte as signed int8|: smaller usually compresses better."""
-    signed = filtered_rows.view(np.int8).astype(np.int16)
-    return np.abs(signed).sum(axis=1, dtype=np.int64)
+def _text_chunk(name: str, key: object, value: object) -> bytes:
+    """tEXt for a Latin-1 value, else iTXt (UTF-8); the keyword is Latin-1, 1-79 characters."""
+    key, value = str(key), str(value)
+    try:
+        keyword = key.encode("latin-1")
+    except UnicodeEncodeError:
+        keyword = b""
+    if not 1 <= len(keyword) <= 79 or b"\x00" in keyword or "\x00" in value:
+        raise ValueError(f"{name}: PNG text key {key!r} must be 1-79 Latin-1 characters, and neither it "
+                         "nor its value may hold NUL")
+    try:
+        return _chunk(b"tEXt", keyword + b"\x00" + value.encode("latin-1"))
+    except UnicodeEncodeError:
+        return _chunk(b"iTXt", keyword + b"\x00\x00\x00\x00\x00" + value.encode("utf-8"))
 
 
 def _chunk(ctype: bytes, body: bytes) -> bytes:
