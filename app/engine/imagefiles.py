@@ -321,7 +321,8 @@ def _read_with_pillow(path: Path, fmt: str, limit: int) -> np.ndarray:
                 im.load()
                 return _pillow_to_array(path, im)
     except UnidentifiedImageError as exc:
-        what = "a JPEG image Pillow cannot read" if fmt == "jpeg" else "not an image (unrecognised format; expected PNG, JPEG or EXR)"
+        what = ("a JPEG image Pillow cannot read" if fmt == "jpeg"
+                else "not an image (unrecognised format; expected PNG, JPEG or EXR)")
         raise ImageFileError(path, what) from exc
     except Image.DecompressionBombError as exc:
         size = re.search(r"\((\d+) pixels\)", str(exc))
@@ -467,7 +468,7 @@ def encode_png(array: np.ndarray, depth: int = 16, text: Mapping[str, str] | Non
     top = 65535 if depth == 16 else 255
     samples = np.rint(np.clip(a, 0.0, 1.0) * top).astype(np.uint16 if depth == 16 else np.uint8)
     chunks = b"".join(_text_chunk(name, key, value) for key, value in (text or {}).items())
-    png = imagecodecs.png_encode(samples, level=6)
+    png = bytes(imagecodecs.png_encode(samples, level=6))
     ihdr_end = len(PNG_SIGNATURE) + 8 + 13 + 4
     return png[:ihdr_end] + chunks + png[ihdr_end:]
 
@@ -512,10 +513,10 @@ def write_exr(path: str | os.PathLike, array: np.ndarray, channels: str | Sequen
         name = channels if isinstance(channels, str) else (channels[0] if channels else "Y")
         pixels = {name: a}
     elif channels is None or isinstance(channels, str):
-        name = channels or {3: "RGB", 4: "RGBA"}.get(a.shape[2])
-        if name is None or len(name) != a.shape[2]:
+        grouped = channels or {3: "RGB", 4: "RGBA"}.get(a.shape[2])
+        if grouped is None or len(grouped) != a.shape[2]:
             raise ValueError(f"{path}: give {a.shape[2]} channel names to write a {a.shape} EXR")
-        pixels = {name: a}
+        pixels = {grouped: a}
     else:
         if len(channels) != a.shape[2]:
             raise ValueError(f"{path}: {len(channels)} channel names for {a.shape[2]} channels")
