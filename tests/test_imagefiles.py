@@ -722,3 +722,24 @@ def test_exr_bomb_refused_from_its_header(tmp_path, monkeypatch):
     with pytest.raises(ImageFileError, match="more than the limit of 255 pixels"):
         read_image(tmp_path / "small.exr", max_pixels=255)
     assert read_image(tmp_path / "small.exr", max_pixels=256).shape == (16, 16)
+
+
+def test_image_size_from_headers(tmp_path, bomb_png, monkeypatch):
+    write_png16(tmp_path / "a.png", np.zeros((7, 9, 3)))
+    write_exr(tmp_path / "a.exr", np.zeros((5, 4), np.float32))
+    Image.fromarray(np.zeros((3, 8), np.uint8)).save(tmp_path / "a.jpg")
+    Image.fromarray(np.zeros((2, 6), np.uint8)).save(tmp_path / "a.tif")
+    sizes = {name: imagefiles.image_size(tmp_path / name) for name in ("a.png", "a.exr", "a.jpg", "a.tif")}
+    assert sizes == {"a.png": (9, 7), "a.exr": (4, 5), "a.jpg": (8, 3), "a.tif": (6, 2)}
+    _assert_refused_small(bomb_png, imagefiles.image_size, monkeypatch)
+    _assert_refused_small(_jpeg_declaring(tmp_path, 30000, 30000), imagefiles.image_size, monkeypatch)
+    with pytest.raises(ImageFileError, match="more than the limit of 62 pixels"):
+        imagefiles.image_size(tmp_path / "a.png", max_pixels=62)
+
+
+def test_face_image_kind_refuses_a_bomb_in_one_line(bomb_png):
+    from app.engine import facemaps
+
+    with pytest.raises(ImageFileError) as excinfo:
+        facemaps.is_grey_image(bomb_png)
+    _assert_one_clear_message(excinfo, bomb_png, "more than the limit of 16384×16384")

@@ -51,7 +51,7 @@ from scipy import ndimage
 from app.engine import conventions, normalmaps
 from app.engine import template as tpl
 from app.engine.atomic import atomic_path
-from app.engine.imagefiles import image_format, read_exr_header, read_image
+from app.engine.imagefiles import image_format, image_size, read_exr_header, read_image
 from app.engine.profiles import file_source
 
 FORMAT = "wrinkle-facemaps"
@@ -951,6 +951,7 @@ def resize_facemaps(maps: FaceMaps, size: int) -> FaceMaps:
 
 def is_grey_image(path: str | os.PathLike) -> bool:
     """Whether an image holds one grey channel (a height/displacement map), from its header."""
+    image_size(path)  # refuses an image over the pixel limit in one clear line
     if image_format(path) == "exr":
         return len(read_exr_header(path)["channels"]) == 1
     from PIL import Image

@@ -15,6 +15,7 @@ whose message names the file and the problem.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import operator
@@ -24,7 +25,7 @@ import struct
 import warnings
 import zlib
 from pathlib import Path
-from typing import Mapping, NamedTuple, Sequence
+from typing import Any, Iterator, Mapping, NamedTuple, Sequence
 
 import imagecodecs
 import numpy as np
@@ -136,6 +137,24 @@ def _check_size(path: Path, width: int, height: int, limit: int) -> None:
     if width * height > limit:
         raise ImageFileError(path, f"image is {width}×{height} pixels, more than the limit of "
                                    f"{_limit_text(limit)}; not decoded")
+
+
+def image_size(path: str | os.PathLike, max_pixels: int | None = None) -> tuple[int, int]:
+    """(width, height) of an image from its header, without decoding; refused like `read_image`
+    when over the pixel limit, so a header-only look at a file is as safe as reading it."""
+    path = Path(path)
+    limit = _max_pixels if max_pixels is None else _checked_limit(max_pixels)
+    fmt = image_format(path)
+    if fmt == "png":
+        header = _png_header(path, _read_bytes(path, 33))
+        width, height = header.width, header.height
+    elif fmt == "exr":
+        (x0, y0), (x1, y1) = read_exr_header(path)["dataWindow"]
+        width, height = int(x1) - int(x0) + 1, int(y1) - int(y0) + 1
+    else:
+        return _pillow_size(path, fmt, limit)
+    _check_size(path, width, height, limit)
+    return width, height
 
 
 def read_image(path: str | os.PathLike, max_pixels: int | None = None) -> np.ndarray:
@@ -304,36 +323,57 @@ def _read_png(path: Path, limit: int) -> np.ndarray:
 
 
 def _read_with_pillow(path: Path, fmt: str, limit: int) -> np.ndarray:
-    """JPEG and other raster formats Pillow knows, as float32; the size is checked before loading.
+    """JPEG and other raster formats Pillow knows, as float32; the size is checked before loading."""
+    with _pillow_open(path, fmt, limit) as im:
+        try:
+            im.load()
+        except (OSError, SyntaxError, ValueError, EOFError) as exc:
+            raise _pillow_error(path, fmt, exc) from exc
+        return _pillow_to_array(path, im)
+
+
+def _pillow_size(path: Path, fmt: str, limit: int) -> tuple[int, int]:
+    with _pillow_open(path, fmt, limit) as im:
+        return im.width, im.height
+
+
+@contextlib.contextmanager
+def _pillow_open(path: Path, fmt: str, limit: int) -> Iterator[Any]:
+    """The image opened by Pillow (header only) once its size is within `limit`.
 
     Pillow refuses images of more than twice its own `MAX_IMAGE_PIXELS` when opening them, so
     the limit here is the smaller of the two, and both refusals read the same.
     """
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     if Image.MAX_IMAGE_PIXELS:
         limit = min(limit, 2 * int(Image.MAX_IMAGE_PIXELS))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-            with Image.open(path) as im:
-                _check_size(path, im.width, im.height, limit)
-                im.load()
-                return _pillow_to_array(path, im)
-    except UnidentifiedImageError as exc:
-        what = ("a JPEG image Pillow cannot read" if fmt == "jpeg"
-                else "not an image (unrecognised format; expected PNG, JPEG or EXR)")
-        raise ImageFileError(path, what) from exc
+            im = Image.open(path)
     except Image.DecompressionBombError as exc:
         size = re.search(r"\((\d+) pixels\)", str(exc))
         declared = f"{int(size.group(1)):,} pixels" if size else "too many pixels"
         raise ImageFileError(path, f"image is {declared}, more than the limit of {_limit_text(limit)}; "
                                    "not decoded") from exc
     except (OSError, SyntaxError, ValueError, EOFError) as exc:
-        if isinstance(exc, ImageFileError):
-            raise
-        kind = {"jpeg": "JPEG", "png": "PNG"}.get(fmt, "image")
-        raise ImageFileError(path, f"truncated or corrupt {kind} ({exc})") from exc
+        raise _pillow_error(path, fmt, exc) from exc
+    with im:
+        _check_size(path, im.width, im.height, limit)
+        yield im
+
+
+def _pillow_error(path: Path, fmt: str, exc: BaseException) -> ImageFileError:
+    from PIL import UnidentifiedImageError
+
+    if isinstance(exc, ImageFileError):
+        return exc
+    if isinstance(exc, UnidentifiedImageError):
+        return ImageFileError(path, "a JPEG image Pillow cannot read" if fmt == "jpeg"
+                              else "not an image (unrecognised format; expected PNG, JPEG or EXR)")
+    kind = {"jpeg": "JPEG", "png": "PNG"}.get(fmt, "image")
+    return ImageFileError(path, f"truncated or corrupt {kind} ({exc})")
 
 
 def _pillow_to_array(path: Path, im) -> np.ndarray:
@@ -362,8 +402,7 @@ def _read_exr(path: Path, limit: int) -> np.ndarray:
     """The header first (its data window against `limit`), then the pixels."""
     import OpenEXR
 
-    (x0, y0), (x1, y1) = read_exr_header(path)["dataWindow"]
-    _check_size(path, int(x1) - int(x0) + 1, int(y1) - int(y0) + 1, limit)
+    image_size(path, limit)
     try:
         with OpenEXR.File(str(path)) as f:
             channels = {name: np.asarray(ch.pixels) for name, ch in f.channels().items()}
