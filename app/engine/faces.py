@@ -45,7 +45,7 @@ from app.engine.facemaps import (
     surface_landmarks,
 )
 from app.engine.frames import base_frame, tangent_normals, unit_vectors
-from app.engine.imagefiles import image_format, read_exr_header, read_image
+from app.engine.imagefiles import image_format, image_size, read_exr_header, read_image
 from app.engine.landmarks import LANDMARK_NAMES, LandmarkError, read_landmarks, validate_landmarks
 from app.engine.meshes import (
     MESH_SUFFIXES,
@@ -77,6 +77,7 @@ PHOTO_STRENGTH_AT_1024 = 8.0
 
 def is_grey_image(path: str | os.PathLike) -> bool:
     """Whether an image holds one grey channel (a height/displacement map), from its header."""
+    image_size(path)  # refuses an image over the pixel limit in one clear line
     if image_format(path) == "exr":
         return len(read_exr_header(path)["channels"]) == 1
     from PIL import Image
