@@ -738,8 +738,8 @@ def test_image_size_from_headers(tmp_path, bomb_png, monkeypatch):
 
 
 def test_face_image_kind_refuses_a_bomb_in_one_line(bomb_png):
-    from app.engine import facemaps
+    from app.engine import faces
 
     with pytest.raises(ImageFileError) as excinfo:
-        facemaps.is_grey_image(bomb_png)
+        faces.is_grey_image(bomb_png)
     _assert_one_clear_message(excinfo, bomb_png, "more than the limit of 16384×16384")
