@@ -127,7 +127,7 @@ def _views() -> None:
     if not wait_ready(window):
         raise SystemExit("the demo face did not load")
     session, vp = window.session, window.viewport
-    session._set_all(list(demo_stroke_set().strokes))
+    session.document._set_all(list(demo_stroke_set().strokes))
     settle(300)
 
     def frame() -> float:

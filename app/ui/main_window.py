@@ -353,9 +353,8 @@ class MainWindow(QMainWindow):
         strokes = pending.get("strokes") or st.StrokeSet()
         if "path" in pending:
             self.project_path, self.recovered = pending["path"], pending.get("recovered", False)
-        session = Session(assets, gain=settings.get("gain"), curve=self._saved_curve(settings), parent=self)
-        if strokes.strokes:
-            session._set_all(list(strokes.strokes))
+        session = Session(assets, gain=settings.get("gain"), curve=self._saved_curve(settings), parent=self,
+                          strokes=list(strokes.strokes))
         self._bind(session)
         self.panel.apply_brush_settings(settings)
         self._loading_done()

@@ -90,8 +90,8 @@ def window(main_window):
     from app.engine.strokes import IDENTITY_CURVE
 
     session = main_window.session
-    session._set_all([])
-    session._set_curve(IDENTITY_CURVE)
+    session.document._set_all([])
+    session.document._set_curve(IDENTITY_CURVE)
     session.undo.clear()
     main_window.viewport.reset_camera()
     main_window.split_action.setChecked(False)
