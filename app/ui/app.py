@@ -12,9 +12,6 @@ from PySide6.QtWidgets import QApplication
 
 from app import __version__
 
-TEST_DRAW_ENV = "WRINKLES_TEST_DRAW"  # automation: draw this many strokes once ready, print "drawn N"
-TEST_REPORT_ENV = "WRINKLES_TEST_REPORT"  # automation: once ready, write the strokes to this JSON file and quit
-
 
 def application() -> QApplication:
     """The QApplication (created once) with the app's names, GL format and dark palette."""
@@ -60,13 +57,13 @@ def run(project: str | None = None, self_test: str | None = None) -> int:
         print(f"wrinkles: error: {project}: no such project file", file=sys.stderr)
         return 2
     qt_app = application()
-    from app.ui.main_window import MainWindow
     from app.ui import selftest
+    from app.ui.main_window import MainWindow
 
     window = MainWindow(project if self_test is None else None, recovery=self_test is None)
     window.show()
     if self_test is not None:
         return selftest.run_self_test(qt_app, window, Path(self_test))
-    if os.environ.get(TEST_DRAW_ENV) or os.environ.get(TEST_REPORT_ENV):
+    if selftest.automation_requested():
         window.ready.connect(lambda: QTimer.singleShot(0, lambda: selftest.automation(window)))
     return int(qt_app.exec())

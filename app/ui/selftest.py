@@ -18,6 +18,8 @@ from PySide6.QtWidgets import QApplication
 from app.engine.atomic import atomic_path
 from app.ui import synthetic
 
+TEST_DRAW_ENV = "WRINKLES_TEST_DRAW"  # automation: draw this many strokes once ready, print "drawn N"
+TEST_REPORT_ENV = "WRINKLES_TEST_REPORT"  # automation: once ready, write the strokes to this JSON file and quit
 READY_TIMEOUT_MS = 120_000
 SAMPLES = 80
 FOREHEAD_V = 0.84  # UV v across the template's forehead band
@@ -113,10 +115,13 @@ def preview_rate(session) -> float:
     return 1.0 / max(float(np.median(times)), 1e-9) if times else 0.0
 
 
+def automation_requested() -> bool:
+    """Whether the environment asks for the automation hooks (`TEST_DRAW_ENV`, `TEST_REPORT_ENV`)."""
+    return bool(os.environ.get(TEST_DRAW_ENV) or os.environ.get(TEST_REPORT_ENV))
+
+
 def automation(window) -> None:
     """Test hooks: draw `WRINKLES_TEST_DRAW` strokes, and/or report the strokes and quit."""
-    from app.ui.app import TEST_DRAW_ENV, TEST_REPORT_ENV
-
     count = int(os.environ.get(TEST_DRAW_ENV) or 0)
     for i in range(count):
         points, pressures = stroke_path(window.viewport, v=FOREHEAD_V - 0.03 * i, samples=30)
