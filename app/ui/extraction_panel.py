@@ -36,9 +36,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.engine import conventions as cv
-from app.engine import facemaps, previews, profiles
-from app.engine import template as tpl
+from app.engine import conventions, facemaps, previews, profiles, template
 from app.ui.face_form import MESH, FaceSourceForm
 from app.ui.job_bar import JobBar
 from app.ui.loader import env_flag, face_load_options
@@ -95,7 +93,7 @@ class ExtractionPanel(QWidget):
         buttons.addWidget(self.extract_button)
         buttons.addWidget(self.draw_button)
         self.scale = QSpinBox()
-        self.scale.setRange(1, len(cv.SIGMAS_AT_1024))
+        self.scale.setRange(1, len(conventions.SIGMAS_AT_1024))
         self.scale.setPrefix("scale ")
         self.inspect_button = QPushButton("Inspect Θ, center-lines, boundaries")
         self.inspect_button.setToolTip("Fig. 7: Θ_s of the chosen scale, center-lines red, boundaries blue")
@@ -198,7 +196,7 @@ class ExtractionPanel(QWidget):
         self.mark_choice.setToolTip("The landmark the next click sets (Pick landmarks tool)")
         self.mark_choice.setSizeAdjustPolicy(QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon)
         self.mark_choice.setMinimumContentsLength(12)
-        for name in tpl.LANDMARK_NAMES:
+        for name in template.LANDMARK_NAMES:
             self.mark_choice.addItem(name, name)
         self.mark_choice.currentIndexChanged.connect(self._mark_chosen)
         second = QHBoxLayout()
@@ -377,7 +375,7 @@ class ExtractionPanel(QWidget):
             self.error.emit("Save landmarks", "load a source face first")
             return False
         try:
-            tpl.write_landmarks(path, facemaps.source_landmarks(self.face, self.editor.marks))
+            template.write_landmarks(path, facemaps.source_landmarks(self.face, self.editor.marks))
         except (ValueError, OSError) as exc:
             self.error.emit("Save landmarks", f"{Path(path).name}: {exc}")
             return False
@@ -391,7 +389,7 @@ class ExtractionPanel(QWidget):
             self.error.emit("Save placement", "load a source face first")
             return False
         try:
-            tpl.save_placement(self.face.placement, path)
+            template.save_placement(self.face.placement, path)
         except (ValueError, OSError) as exc:
             self.error.emit("Save placement", f"{Path(path).name}: {exc}")
             return False
@@ -404,7 +402,7 @@ class ExtractionPanel(QWidget):
             self.error.emit("Load placement", "load a source face first")
             return False
         try:
-            placement = tpl.load_placement(path, self.face.placement.template)
+            placement = template.load_placement(path, self.face.placement.template)
         except (ValueError, OSError) as exc:
             self.error.emit("Load placement", str(exc) if Path(path).name in str(exc) else f"{Path(path).name}: {exc}")
             return False
@@ -438,7 +436,7 @@ class ExtractionPanel(QWidget):
             ref["landmarks"] = {n: [float(x) for x in p]
                                 for n, p in facemaps.source_landmarks(face, self.editor.marks).items()}
         if face.placement.fit_info.get("edited") or face.placement.fit_info.get("method") == "loaded":
-            ref["placement"] = tpl.placement_to_dict(face.placement)
+            ref["placement"] = template.placement_to_dict(face.placement)
         return ref
 
     def draw_here(self) -> bool:
@@ -508,7 +506,7 @@ class ExtractionPanel(QWidget):
         self._show_maps(None, frame=True)
         self.set_tool("landmarks")
         self.info.setText(f"bare mesh · {len(mesh.vertices)} vertices · no UVs or landmarks yet")
-        self._say(f"no UVs or landmarks: click the eight landmarks on the mesh, {tpl.LANDMARK_NAMES[0]} first "
+        self._say(f"no UVs or landmarks: click the eight landmarks on the mesh, {template.LANDMARK_NAMES[0]} first "
                   "(right-drag orbits)")
 
     def show_view(self, which: str) -> None:
@@ -542,16 +540,16 @@ class ExtractionPanel(QWidget):
 
     def _update_marks(self) -> None:
         self.mark_choice.blockSignals(True)
-        for row, name in enumerate(tpl.LANDMARK_NAMES):
+        for row, name in enumerate(template.LANDMARK_NAMES):
             point = self.editor.marks.get(name)
             coords = "" if point is None else ", ".join(f"{x:.3f}" for x in point)
             self.mark_choice.setItemText(row, f"✓ {name}  ({coords})" if point is not None else f"○ {name}  not set")
-        self.mark_choice.setCurrentIndex(tpl.LANDMARK_NAMES.index(self.editor.selected))
+        self.mark_choice.setCurrentIndex(template.LANDMARK_NAMES.index(self.editor.selected))
         self.mark_choice.blockSignals(False)
 
     def _mark_chosen(self, row: int) -> None:
         if row >= 0:
-            self.editor.select(tpl.LANDMARK_NAMES[row])
+            self.editor.select(template.LANDMARK_NAMES[row])
 
     def _reparametrize(self, points: dict) -> None:
         self._say("re-parametrizing the mesh over the ellipsoid fitted to the landmarks")

@@ -22,8 +22,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.engine import conventions as cv
-from app.engine import previews
+from app.engine import conventions, previews
 
 REFRESH_MS = 30
 MODES = {"Shaded": previews.shaded_view, "Normals (RGB)": previews.normal_map_view}
@@ -126,7 +125,7 @@ class MapView(QWidget):
         """The template grid `(rows+1, cols+1, 2)` in UV, or None."""
         path = QPainterPath()
         if vertices_uv is not None and self.size:
-            rows, cols = cv.uv_to_pixel(vertices_uv[..., 0], vertices_uv[..., 1], self.size)
+            rows, cols = conventions.uv_to_pixel(vertices_uv[..., 0], vertices_uv[..., 1], self.size)
             for line_r, line_c in ((rows, cols), (rows.T, cols.T)):
                 for r, c in zip(line_r, line_c):
                     path.moveTo(c[0] + 0.5, r[0] + 0.5)
@@ -145,7 +144,7 @@ class MapView(QWidget):
         path = QPainterPath()
         if vertices_uv is not None and self.size and len(cells):
             cols_n = vertices_uv.shape[1] - 1
-            rows, cols = cv.uv_to_pixel(vertices_uv[..., 0], vertices_uv[..., 1], self.size)
+            rows, cols = conventions.uv_to_pixel(vertices_uv[..., 0], vertices_uv[..., 1], self.size)
             for cell in cells:
                 r, c = divmod(int(cell), cols_n)
                 corners = [(r, c), (r, c + 1), (r + 1, c + 1), (r + 1, c), (r, c)]
@@ -164,7 +163,7 @@ class MapView(QWidget):
             return
         spots = []
         for name, (u, v) in landmarks_uv.items():
-            row, col = cv.uv_to_pixel(u, v, self.size)
+            row, col = conventions.uv_to_pixel(u, v, self.size)
             chosen = name == selected
             spots.append({"pos": (float(col) + 0.5, float(row) + 0.5), "size": 15 if chosen else 11,
                           "brush": pg.mkBrush(255, 80, 60) if chosen else pg.mkBrush(255, 210, 60)})
@@ -176,7 +175,7 @@ class MapView(QWidget):
 
     def widget_point(self, u: float, v: float) -> QPointF:
         """The canvas point over UV (u, v): the inverse of `pick`."""
-        row, col = cv.uv_to_pixel(u, v, self.size)
+        row, col = conventions.uv_to_pixel(u, v, self.size)
         scene = self.box.mapViewToScene(QPointF(float(col) + 0.5, float(row) + 0.5))
         return self.view.viewportTransform().map(scene)
 
@@ -210,7 +209,7 @@ class MapView(QWidget):
             return None
         scene = self.view.viewportTransform().inverted()[0].map(QPointF(x, y))
         point = self.box.mapSceneToView(scene)
-        u, v = cv.pixel_to_uv(point.y() - 0.5, point.x() - 0.5, self.size)
+        u, v = conventions.pixel_to_uv(point.y() - 0.5, point.x() - 0.5, self.size)
         if not (0.0 <= u <= 1.0 and 0.0 <= v <= 1.0):
             return None
         return float(u), float(v)

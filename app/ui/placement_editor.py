@@ -26,8 +26,7 @@ from PySide6.QtCore import QEvent, QObject, QPointF, Qt, Signal
 from PySide6.QtGui import QColor, QPainter, QPen, QUndoCommand, QUndoStack
 from PySide6.QtWidgets import QWidget
 
-from app.engine import facemaps
-from app.engine import template as tpl
+from app.engine import facemaps, template
 from app.ui.tablet import MOUSE_EVENTS, TABLET_EVENTS
 
 TOOLS = ("navigate", "landmarks", "vertices")
@@ -66,7 +65,7 @@ class PlacementEditor(QObject):
         self.surface: facemaps.MeshData | None = None  # a bare mesh: landmarks are [x, y, z] picked in 3D
         self.marks: dict[str, np.ndarray] = {}
         self.tool = TOOLS[0]
-        self.selected = tpl.LANDMARK_NAMES[0]
+        self.selected = template.LANDMARK_NAMES[0]
         self._grab: tuple[str, Any] | None = None
         self._drag_uv: tuple[float, float] | None = None
         view.canvas.installEventFilter(self)
@@ -84,7 +83,7 @@ class PlacementEditor(QObject):
         self.undo.clear()
         self.surface = mesh
         self._show((None, {}))
-        self.select(tpl.LANDMARK_NAMES[0])
+        self.select(template.LANDMARK_NAMES[0])
 
     def points(self) -> dict[str, np.ndarray]:
         """The landmarks set so far as points on the mesh (its own frame), for the 3D view."""
@@ -108,7 +107,8 @@ class PlacementEditor(QObject):
         """Grid (folded cells red) and landmarks as they are, or as they would be mid-drag."""
         if self.face is None:
             return
-        placement = self.face.placement if vertices is None else tpl.Placement(self.face.placement.template, vertices)
+        placement = (self.face.placement if vertices is None
+                     else template.Placement(self.face.placement.template, vertices))
         self.view.set_template(placement.vertices)
         self.view.set_folded_cells(placement.vertices, placement.non_convex_cells())
         self.view.set_landmarks(self.marks if marks is None else marks,
@@ -129,7 +129,7 @@ class PlacementEditor(QObject):
     @property
     def missing(self) -> list[str]:
         """Landmarks not set yet, in SPEC §12 order."""
-        return [n for n in tpl.LANDMARK_NAMES if n not in self.marks]
+        return [n for n in template.LANDMARK_NAMES if n not in self.marks]
 
     # ---- edits ---------------------------------------------------------------------
 
@@ -140,7 +140,7 @@ class PlacementEditor(QObject):
             return
         marks = {**self.marks, name: np.array(uv, dtype=np.float64)}
         moved = name in self.marks
-        missing = [n for n in tpl.LANDMARK_NAMES if n not in marks]
+        missing = [n for n in template.LANDMARK_NAMES if n not in marks]
         if missing:
             self._push((self.face, marks), f"Pick landmark {name}")
             self.select(missing[0])
@@ -192,7 +192,7 @@ class PlacementEditor(QObject):
         if folded.size:
             self.message.emit(f"{folded.size} cell(s) folded or not convex (red): move the vertex back to extract")
 
-    def set_placement(self, placement: tpl.Placement, label: str = "Load placement") -> None:
+    def set_placement(self, placement: template.Placement, label: str = "Load placement") -> None:
         """Use a whole placement (read from a file)."""
         self._push((dataclasses.replace(self.face, placement=placement), self.marks), label)
 
@@ -207,8 +207,9 @@ class PlacementEditor(QObject):
     def clear_landmarks(self) -> None:
         """Start picking all eight afresh (the placement stays until they are all set)."""
         self._push((self.face, {}), "Clear landmarks")
-        self.select(tpl.LANDMARK_NAMES[0])
-        self.message.emit(f"landmarks cleared: click {tpl.LANDMARK_NAMES[0]} first (the template stays until all are set)")
+        self.select(template.LANDMARK_NAMES[0])
+        self.message.emit(f"landmarks cleared: click {template.LANDMARK_NAMES[0]} first "
+                          "(the template stays until all are set)")
 
     # ---- pointer -------------------------------------------------------------------
 
@@ -252,7 +253,7 @@ class PlacementEditor(QObject):
                 self.selected_changed.emit(name)
             self._grab = ("landmark", name)
         else:
-            vertex = tpl.nearest_vertex(self.face.placement, uv, radius)
+            vertex = template.nearest_vertex(self.face.placement, uv, radius)
             if vertex is None:
                 self.message.emit("no template vertex here: press on a grid corner to drag it")
                 return True
