@@ -178,10 +178,10 @@ def test_cancelling_a_load_keeps_the_current_session(window, tmp_path):
     window.project_path = None
     for _attempt in range(2):  # a second load can start right after a cancel
         window._open(path)
-        assert window.loading and window.cancel_button.isVisible()
-        window.cancel_button.click()
-        assert not window.loading and not window.cancel_button.isVisible()
-    for loader in list(window._cancelled):
+        assert window.loading and window.loads.cancel_button.isVisible()
+        window.loads.cancel_button.click()
+        assert not window.loading and not window.loads.cancel_button.isVisible()
+    for loader in list(window.loads.cancelled):
         loader.wait(30_000)
     settle(100)
     assert window.session is session and [s.id for s in session.strokes] == ids
