@@ -173,7 +173,8 @@ class Document:
 
     def delete(self, ids: list[str]) -> None:
         if ids:
-            self.history.push(RemoveStrokes(self, ids, "Delete stroke" if len(ids) == 1 else f"Delete {len(ids)} strokes"))
+            label = "Delete stroke" if len(ids) == 1 else f"Delete {len(ids)} strokes"
+            self.history.push(RemoveStrokes(self, ids, label))
 
     def set_brush(self, stroke_id: str, **changes: Any) -> None:
         """Change a stroke's brush settings (visible, gain, mirror)."""
