@@ -12,8 +12,8 @@ import pytest
 
 from app.engine import profiles
 from app.engine import template as tpl
-from app.ui import project as pj
 from app.ui.loader import face_load_options, load_assets
+from app.ui.project import PROJECT_FORMAT, PROJECT_VERSION, ProjectError, read_project, save_project
 from stats_library import registry
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -23,7 +23,7 @@ EMPTY_STROKES = {"format": "wrinkle-strokes", "version": 1, "strokes": []}
 
 
 def _document(face) -> dict:
-    return {"format": pj.PROJECT_FORMAT, "version": pj.PROJECT_VERSION, "face": face, "statistics": "demo",
+    return {"format": PROJECT_FORMAT, "version": PROJECT_VERSION, "face": face, "statistics": "demo",
             "strokes": EMPTY_STROKES}
 
 
@@ -68,8 +68,8 @@ def test_face_options_round_trip_through_a_project_file(tmp_path):
             "texture": "/faces/disp.jpg", "displacement": 2.5, "uv": "ellipsoid", "flip_v": True,
             "flip_green": False, "note": "kept"}
     path = tmp_path / "p.wrinkles"
-    pj.save_project(path, _document(face))
-    doc, strokes = pj.read_project(path)
+    save_project(path, _document(face))
+    doc, strokes = read_project(path)
     assert doc["face"] == face and strokes.strokes == []
 
 
@@ -79,8 +79,8 @@ def test_face_options_round_trip_through_a_project_file(tmp_path):
 def test_a_face_option_of_the_wrong_kind_is_refused_naming_file_and_key(tmp_path, key, value):
     path = tmp_path / "bad.wrinkles"
     path.write_text(json.dumps(_document({"path": "/faces/head.glb", key: value})))
-    with pytest.raises(pj.ProjectError) as info:
-        pj.read_project(path)
+    with pytest.raises(ProjectError) as info:
+        read_project(path)
     message = str(info.value)
     assert str(path) in message and f'"{key}"' in message and repr(value) in message
     assert "\n" not in message
@@ -91,8 +91,8 @@ def test_relative_face_paths_are_read_relative_to_the_project_folder(tmp_path):
     folder.mkdir()
     absolute = str(tmp_path / "elsewhere" / "marks.json")
     path = folder / "p.wrinkles"
-    pj.save_project(path, _document({"path": "faces/head.glb", "landmarks": absolute, "texture": "tex/d.png"}))
-    doc, _ = pj.read_project(path)
+    save_project(path, _document({"path": "faces/head.glb", "landmarks": absolute, "texture": "tex/d.png"}))
+    doc, _ = read_project(path)
     assert doc["face"]["path"] == str(folder / "faces" / "head.glb")
     assert doc["face"]["texture"] == str(folder / "tex" / "d.png")
     assert doc["face"]["landmarks"] == absolute
@@ -103,8 +103,8 @@ def test_inline_landmarks_and_placement_are_checked_when_the_project_is_read(tmp
     marks = {n: [float(p[0]), float(p[1])] for n, p in tpl.default_template().anchors.items()}
     placement = tpl.placement_to_dict(tpl.place_template(tpl.default_template(), marks))
     good = tmp_path / "good.wrinkles"
-    pj.save_project(good, _document({"path": "/faces/f.png", "landmarks": marks, "placement": placement}))
-    doc, _ = pj.read_project(good)
+    save_project(good, _document({"path": "/faces/f.png", "landmarks": marks, "placement": placement}))
+    doc, _ = read_project(good)
     assert doc["face"]["landmarks"] == marks and doc["face"]["placement"] == placement
     for name, face, fragment in [
         ("nochin", {"path": "f.png", "landmarks": {k: v for k, v in marks.items() if k != "chin"}}, "'chin' is missing"),
@@ -112,7 +112,7 @@ def test_inline_landmarks_and_placement_are_checked_when_the_project_is_read(tmp
         ("number", {"path": "f.png", "landmarks": 3}, "a file path or {name: point}"),
     ]:
         path = tmp_path / f"{name}.wrinkles"
-        pj.save_project(path, _document(face))
-        with pytest.raises(pj.ProjectError) as info:
-            pj.read_project(path)
+        save_project(path, _document(face))
+        with pytest.raises(ProjectError) as info:
+            read_project(path)
         assert path.name in str(info.value) and fragment in str(info.value) and "\n" not in str(info.value)

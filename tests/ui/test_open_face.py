@@ -138,7 +138,7 @@ def test_unsaved_strokes_are_offered_for_saving_before_another_face_opens(second
 
 
 def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(second, example, qtbot, tmp_path):
-    from app.ui import project as pj
+    from app.ui.project import read_project
 
     window = second
     window.confirm_close = False
@@ -169,5 +169,5 @@ def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(secon
         assert np.allclose(session.face.landmarks_uv[name], marks[name])
     path = tmp_path / "placed.wrinkles"
     assert window.save_to(path)
-    doc, _ = pj.read_project(path)
+    doc, _ = read_project(path)
     assert isinstance(doc["face"]["landmarks"], dict) and "placement" in doc["face"]

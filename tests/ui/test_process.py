@@ -68,7 +68,7 @@ def test_sigkill_mid_session_then_restart_recovers_every_stroke(app_env, tmp_pat
 
 
 def test_project_save_and_open_round_trip(window, tmp_path):
-    from app.ui import project as pj
+    from app.ui.project import ProjectError, read_project
     from app.ui.selftest import stroke_path
     from app.ui import synthetic
 
@@ -76,10 +76,10 @@ def test_project_save_and_open_round_trip(window, tmp_path):
     synthetic.pen_stroke(window.viewport, points, pressures)
     path = tmp_path / "face.wrinkles"
     assert window.save_to(path)
-    doc, strokes = pj.read_project(path)
+    doc, strokes = read_project(path)
     assert doc["face"] == "demo" and doc["statistics"] == "demo"
     assert [s.id for s in strokes.strokes] == [s.id for s in window.session.strokes]
     bad = tmp_path / "bad.wrinkles"
     bad.write_text("{nope")
-    with pytest.raises(pj.ProjectError, match="bad.wrinkles"):
-        pj.read_project(bad)
+    with pytest.raises(ProjectError, match="bad.wrinkles"):
+        read_project(bad)

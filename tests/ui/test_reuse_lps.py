@@ -40,10 +40,10 @@ WANTED = (("forehead", (1, 0), (0.5, 0.5)), ("glabella", (0, 1), (0.3, 0.5)), ("
 
 
 def _project(tmp_path: Path, name: str, face: dict) -> Path:
-    from app.ui import project as pj
+    from app.ui.project import PROJECT_FORMAT, PROJECT_VERSION, save_project
 
     path = tmp_path / f"{name}.wrinkles"
-    pj.save_project(path, {"format": pj.PROJECT_FORMAT, "version": pj.PROJECT_VERSION, "face": face,
+    save_project(path, {"format": PROJECT_FORMAT, "version": PROJECT_VERSION, "face": face,
                            "statistics": DEMO, "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
     return path
 
@@ -149,10 +149,10 @@ def _draw(window, run: list[tuple[int, int]], samples: int = 28) -> st.Stroke:
 
 def _export_via_menu(window, monkeypatch, path: Path) -> None:
     """File ▸ Export stroke set… with the save dialog answered by `path`."""
-    import app.ui.main_window as mw
+    from PySide6.QtWidgets import QFileDialog
 
     asked = []
-    monkeypatch.setattr(mw.QFileDialog, "getSaveFileName",
+    monkeypatch.setattr(QFileDialog, "getSaveFileName",
                         staticmethod(lambda *a, **k: (asked.append(a) or str(path), "Stroke sets (*.strokes.json)")))
     file_menu = next(a.menu() for a in window.menuBar().actions() if a.text().replace("&", "") == "File")
     action = next(a for a in file_menu.actions() if a.text().replace("&", "") == "Export stroke set…")
@@ -175,7 +175,7 @@ def faces(shared_data):
 
 def test_a_stroke_set_from_the_lps_scan_lands_in_the_same_cells_on_grace_hopper(qapp, tmp_path, monkeypatch,
                                                                                 faces):
-    from app.ui import project as pj
+    from app.ui.project import read_project
 
     lps_face, gh_face = faces
     exported = tmp_path / "lps.strokes.json"
@@ -219,7 +219,7 @@ def test_a_stroke_set_from_the_lps_scan_lands_in_the_same_cells_on_grace_hopper(
                                    source.vertices, atol=1e-9)
 
         assert window.save_to(tmp_path / "lps-saved.wrinkles")
-        doc, strokes = pj.read_project(tmp_path / "lps-saved.wrinkles")
+        doc, strokes = read_project(tmp_path / "lps-saved.wrinkles")
         assert doc["face"] == lps_face, "the face's texture and load options survive a project save"
         assert len(strokes.strokes) == len(drawn)
     finally:

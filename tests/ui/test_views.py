@@ -139,7 +139,7 @@ def test_drawing_on_the_2d_map_view_makes_a_stroke_at_the_right_uv(window):
 
 
 def test_pressure_curve_edit_changes_the_map_undoably_and_is_saved(window, tmp_path):
-    from app.ui import project as pj
+    from app.ui.project import read_project
 
     _draw(window)
     session = window.session
@@ -161,7 +161,7 @@ def test_pressure_curve_edit_changes_the_map_undoably_and_is_saved(window, tmp_p
     window.panel.spacing.setValue(2.5)
     path = tmp_path / "curve.wrinkles"
     assert window.save_to(path)
-    settings = pj.read_project(path)[0]["settings"]
+    settings = read_project(path)[0]["settings"]
     assert settings["smoothing"] == pytest.approx(0.3) and settings["spacing_px"] == 2.5
     assert window._saved_curve(settings) == session.synth.curve
 
@@ -204,14 +204,14 @@ def test_approximate_face_is_flagged_in_title_and_status_bar(window):
 
 @pytest.mark.skipif(not PHOTO.is_dir(), reason="needs ../shared/data/photo_gracehopper")
 def test_a_photo_face_opens_map_only_flagged_approximate_and_drawable_in_2d(qapp, tmp_path):
-    from app.ui import project as pj
     from app.ui.main_window import MainWindow
+    from app.ui.project import PROJECT_FORMAT, save_project
     from app.ui.selftest import wait_ready
 
     project = tmp_path / "photo.wrinkles"
     face = {"path": str(PHOTO / "grace_hopper.jpg"), "landmarks": str(PHOTO_LANDMARKS),
             "size": 256, "photo": True}
-    pj.save_project(project, {"format": pj.PROJECT_FORMAT, "version": 1, "face": face, "statistics": "demo",
+    save_project(project, {"format": PROJECT_FORMAT, "version": 1, "face": face, "statistics": "demo",
                               "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
     window = MainWindow(project, recovery=False)
     window.show()

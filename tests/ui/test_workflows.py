@@ -171,8 +171,8 @@ def test_export_dialog_writes_files_that_read_back(qtbot, window, tmp_path):
 
 
 def test_a_stroke_set_exported_here_lands_in_the_same_cells_on_a_face_placed_differently(window, tmp_path, example):
-    from app.ui import project as pj
     from app.ui.main_window import MainWindow
+    from app.ui.project import PROJECT_FORMAT, save_project
 
     session = window.session
     session.replace_all(list(demo.demo_stroke_set().strokes), "demo strokes")
@@ -182,7 +182,7 @@ def test_a_stroke_set_exported_here_lands_in_the_same_cells_on_a_face_placed_dif
     source = session.placement
     project = tmp_path / "other.wrinkles"
     face = {"path": str(example[0]), "landmarks": str(example[1]), "size": 256}
-    pj.save_project(project, {"format": pj.PROJECT_FORMAT, "version": 1, "face": face, "statistics": DEMO,
+    save_project(project, {"format": PROJECT_FORMAT, "version": 1, "face": face, "statistics": DEMO,
                               "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
     other = MainWindow(project, recovery=False)
     other.show()
