@@ -1,5 +1,5 @@
 """Face references of projects: the optional load options (`texture`, `displacement`, `uv`,
-`flip_v`, `flip_green`) reach `faces.load_face`, round-trip through a project file, and a
+`flip_v`, `flip_green`) reach `facemaps.load_face`, round-trip through a project file, and a
 value of the wrong kind is refused with one message naming the file and the key."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from app.engine import profiles
+from app.engine import template as tpl
 from app.engine.landmarks import read_landmarks
 from app.engine.placement import place_template, placement_to_dict
-from app.engine.template import default_template
 from app.ui.loader import face_load_options, load_assets
 from app.ui.project import PROJECT_FORMAT, PROJECT_VERSION, ProjectError, read_project, save_project
 from stats_library import registry
@@ -102,8 +102,8 @@ def test_relative_face_paths_are_read_relative_to_the_project_folder(tmp_path):
 
 
 def test_inline_landmarks_and_placement_are_checked_when_the_project_is_read(tmp_path):
-    marks = {n: [float(p[0]), float(p[1])] for n, p in default_template().anchors.items()}
-    placement = placement_to_dict(place_template(default_template(), marks))
+    marks = {n: [float(p[0]), float(p[1])] for n, p in tpl.default_template().anchors.items()}
+    placement = placement_to_dict(place_template(tpl.default_template(), marks))
     good = tmp_path / "good.wrinkles"
     save_project(good, _document({"path": "/faces/f.png", "landmarks": marks, "placement": placement}))
     doc, _ = read_project(good)

@@ -36,8 +36,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.engine import conventions as cv
-from app.engine import facemaps, previews, profiles
+from app.engine import conventions, facemaps, previews, profiles
 from app.engine.faces import is_grey_image, load_face, source_landmarks
 from app.engine.landmarks import LANDMARK_NAMES, write_landmarks
 from app.engine.meshes import load_mesh, mesh_uv
@@ -99,7 +98,7 @@ class ExtractionPanel(QWidget):
         buttons.addWidget(self.extract_button)
         buttons.addWidget(self.draw_button)
         self.scale = QSpinBox()
-        self.scale.setRange(1, len(cv.SIGMAS_AT_1024))
+        self.scale.setRange(1, len(conventions.SIGMAS_AT_1024))
         self.scale.setPrefix("scale ")
         self.inspect_button = QPushButton("Inspect Θ, center-lines, boundaries")
         self.inspect_button.setToolTip("Fig. 7: Θ_s of the chosen scale, center-lines red, boundaries blue")

@@ -109,7 +109,8 @@ class PlacementEditor(QObject):
         """Grid (folded cells red) and landmarks as they are, or as they would be mid-drag."""
         if self.face is None:
             return
-        placement = self.face.placement if vertices is None else Placement(self.face.placement.template, vertices)
+        placement = (self.face.placement if vertices is None
+                     else Placement(self.face.placement.template, vertices))
         self.view.set_template(placement.vertices)
         self.view.set_folded_cells(placement.vertices, placement.non_convex_cells())
         self.view.set_landmarks(self.marks if marks is None else marks,
@@ -209,7 +210,8 @@ class PlacementEditor(QObject):
         """Start picking all eight afresh (the placement stays until they are all set)."""
         self._push((self.face, {}), "Clear landmarks")
         self.select(LANDMARK_NAMES[0])
-        self.message.emit(f"landmarks cleared: click {LANDMARK_NAMES[0]} first (the template stays until all are set)")
+        self.message.emit(f"landmarks cleared: click {LANDMARK_NAMES[0]} first "
+                          "(the template stays until all are set)")
 
     # ---- pointer -------------------------------------------------------------------
 

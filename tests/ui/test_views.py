@@ -10,7 +10,7 @@ from PySide6.QtCore import QEvent, QPoint, QPointF, Qt
 from PySide6.QtGui import QImage
 from PySide6.QtTest import QTest
 
-from app.engine import conventions
+from app.engine import conventions as cv
 from app.ui import synthetic
 from app.ui.selftest import settle, stroke_path
 
@@ -122,8 +122,8 @@ def test_drawing_on_the_2d_map_view_makes_a_stroke_at_the_right_uv(window):
         strokes = window.session.strokes
         assert len(strokes) == 1
         tol = 1.5 * size / mv.box.width() / size + 1.0 / size  # a canvas pixel plus a texel, in UV
-        u0, v0 = conventions.pixel_to_uv(row, cols[0], size)
-        u1, v1 = conventions.pixel_to_uv(row, cols[-1], size)
+        u0, v0 = cv.pixel_to_uv(row, cols[0], size)
+        u1, v1 = cv.pixel_to_uv(row, cols[-1], size)
         assert strokes[0].points[0, :2] == pytest.approx((u0, v0), abs=tol)
         assert strokes[0].points[-1, :2] == pytest.approx((u1, v1), abs=tol)
         assert strokes[0].points[-1, 2] > strokes[0].points[0, 2]
@@ -178,10 +178,10 @@ def test_cancelling_a_load_keeps_the_current_session(window, tmp_path):
     window.project_path = None
     for _attempt in range(2):  # a second load can start right after a cancel
         window._open(path)
-        assert window.loading and window.cancel_button.isVisible()
-        window.cancel_button.click()
-        assert not window.loading and not window.cancel_button.isVisible()
-    for loader in list(window._cancelled):
+        assert window.loading and window.loads.cancel_button.isVisible()
+        window.loads.cancel_button.click()
+        assert not window.loading and not window.loads.cancel_button.isVisible()
+    for loader in list(window.loads.cancelled):
         loader.wait(30_000)
     settle(100)
     assert window.session is session and [s.id for s in session.strokes] == ids
@@ -212,7 +212,7 @@ def test_a_photo_face_opens_map_only_flagged_approximate_and_drawable_in_2d(qapp
     face = {"path": str(PHOTO / "grace_hopper.jpg"), "landmarks": str(PHOTO_LANDMARKS),
             "size": 256, "photo": True}
     save_project(project, {"format": PROJECT_FORMAT, "version": 1, "face": face, "statistics": "demo",
-                           "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
+                              "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
     window = MainWindow(project, recovery=False)
     window.show()
     try:

@@ -18,9 +18,9 @@ from PySide6.QtGui import (
 from PySide6.QtWidgets import QApplication
 
 from app.engine import demo, export, imagefiles
+from app.engine import strokes as st
 from app.engine.cells import uv_to_cell_coords
 from app.engine.placement import identity_placement
-from app.engine.strokes import load_stroke_set, save_stroke_set
 from app.ui.loader import DEMO
 from app.ui.selftest import settle, wait_ready
 from stats_library import registry
@@ -179,13 +179,13 @@ def test_a_stroke_set_exported_here_lands_in_the_same_cells_on_a_face_placed_dif
     session = window.session
     session.replace_all(list(demo.demo_stroke_set().strokes), "demo strokes")
     exported = tmp_path / "sketch.strokes.json"
-    save_stroke_set(session.stroke_set(), exported)
+    st.save_stroke_set(session.stroke_set(), exported)
     session.undo.setIndex(0)
     source = session.placement
     project = tmp_path / "other.wrinkles"
     face = {"path": str(example[0]), "landmarks": str(example[1]), "size": 256}
     save_project(project, {"format": PROJECT_FORMAT, "version": 1, "face": face, "statistics": DEMO,
-                           "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
+                              "strokes": {"format": "wrinkle-strokes", "version": 1, "strokes": []}})
     other = MainWindow(project, recovery=False)
     other.show()
     try:
@@ -194,7 +194,7 @@ def test_a_stroke_set_exported_here_lands_in_the_same_cells_on_a_face_placed_dif
         assert not np.allclose(target.vertices, source.vertices, atol=1e-3)
         other.import_strokes(exported)
         settle(20)
-        drawn = load_stroke_set(exported).strokes
+        drawn = st.load_stroke_set(exported).strokes
         assert [s.id for s in other.session.strokes] == [s.id for s in drawn]
         for before, after in zip(drawn, other.session.strokes):
             cell_a, a_a, b_a = uv_to_cell_coords(source, before.points[:, :2])
