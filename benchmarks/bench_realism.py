@@ -87,9 +87,11 @@ def mean_angle(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
     return float(np.arctan2(cross, (a[mask] * b[mask]).sum(-1)).mean())
 
 
-def pixel_rows(pixels: np.ndarray, size: int, groups: np.ndarray | None = None) -> np.ndarray:
+def pixel_rows(pixels: np.ndarray, size: int, groups: np.ndarray | None = None,
+               at: np.ndarray | None = None) -> np.ndarray:
     """Segment rows joining 8-neighbouring pixels `(K, 2)` (row, col) of the same group (default:
-    connected components), so each wrinkle is one group; lone pixels are zero-length segments."""
+    connected components), so each wrinkle is one group; lone pixels are zero-length segments.
+    `at (K, 2)` (row, col) places each pixel's end of its segments elsewhere (default: its centre)."""
     from scipy.ndimage import label
 
     from app.engine.synthesis import segment_rows
@@ -123,7 +125,12 @@ def pixel_rows(pixels: np.ndarray, size: int, groups: np.ndarray | None = None) 
     i = np.nonzero(alone)[0]
     segs.append(np.column_stack([pixels[i, 1], pixels[i, 0], pixels[i, 1], pixels[i, 0], np.ones(len(i))]))
     owner.append(groups[i])
-    return segment_rows(np.concatenate(segs), np.concatenate(owner))
+    segs = np.concatenate(segs)
+    if at is not None:
+        for cx, cy in ((0, 1), (2, 3)):
+            k = index[segs[:, cy].astype(int), segs[:, cx].astype(int)]
+            segs[:, cx], segs[:, cy] = at[k, 1], at[k, 0]
+    return segment_rows(segs, np.concatenate(owner))
 
 
 # --------------------------------------------------------------------------------------
@@ -161,19 +168,32 @@ def furrows_with_pores() -> dict[str, float]:
 # --------------------------------------------------------------------------------------
 
 
-def traced_lines(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, max_len: int):
-    """Every pixel's traced line (§4.3): `(x0, x1, peak)` flat indices and the largest Θ_s on it,
-    one entry per distinct line."""
-    from scipy.ndimage import map_coordinates
-
+def _walks(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, max_len: int):
+    """§4.3 for every pixel: `(to_centre, to_boundary, ok)`, the first centre-line and boundary
+    pixels along its walks (flat indices) and whether it yields a line."""
     from app.engine import profiles
 
-    h, w = theta.shape
     plus, minus = profiles.walk_steps(v, mask, 1.0), profiles.walk_steps(v, mask, -1.0)
     centre, boundary = profiles.centerlines_and_boundaries(theta, v, mask, max_len, steps=(plus, minus))
     to_centre, dc = profiles.first_marked(plus, centre)
     to_boundary, db = profiles.first_marked(minus, boundary)
     ok = (theta.ravel() > 1e-6) & (to_centre >= 0) & (to_boundary >= 0) & (dc <= max_len) & (db <= max_len)
+    return to_centre, to_boundary, ok
+
+
+def traced_lines(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, max_len: int, walks=None):
+    """Every pixel's traced line (§4.3): `(x0, x1, peak, valley)` flat indices, the largest Θ_s on
+    it and the sub-pixel point `(row, col)` where it crosses its wrinkle's valley, one entry per
+    distinct line.
+
+    The walk stops on the last pixel before v_s turns (the centre-line pixels of §4.3 are the two
+    rows either side of a valley), so the valley lies up to two steps behind `x0`, where the
+    signed tilt `Θ_s v_s · d` along the line changes sign (linear between samples).
+    """
+    from scipy.ndimage import map_coordinates
+
+    h, w = theta.shape
+    to_centre, to_boundary, ok = _walks(theta, v, mask, max_len) if walks is None else walks
     key = np.unique(to_centre[ok].astype(np.int64) * theta.size + to_boundary[ok])
     x0, x1 = key // theta.size, key % theta.size
     (r0, c0), (r1, c1) = np.divmod(x0, w), np.divmod(x1, w)
@@ -181,11 +201,24 @@ def traced_lines(theta: np.ndarray, v: np.ndarray, mask: np.ndarray, max_len: in
     keep = (length > 0) & (length <= max_len)
     x0, x1, r0, c0, r1, c1, length = (a[keep] for a in (x0, x1, r0, c0, r1, c1, length))
     t = np.arange(max_len + 1)
-    rr = r0[:, None] + t[None, :] * ((r1 - r0) / length)[:, None]
-    cc = c0[:, None] + t[None, :] * ((c1 - c0) / length)[:, None]
+    dr, dcol = (r1 - r0) / length, (c1 - c0) / length
+    rr = r0[:, None] + t[None, :] * dr[:, None]
+    cc = c0[:, None] + t[None, :] * dcol[:, None]
     samples = map_coordinates(theta, [rr.ravel(), cc.ravel()], order=1, mode="nearest").reshape(rr.shape)
     samples[t[None, :] > np.floor(length)[:, None]] = 0.0
-    return x0, x1, samples.max(axis=1)
+    back = -np.arange(3.0)
+    rr, cc = r0[:, None] + back * dr[:, None], c0[:, None] + back * dcol[:, None]
+    tilt = [map_coordinates(theta * v[..., k], [rr.ravel(), cc.ravel()], order=1, mode="nearest").reshape(rr.shape)
+            for k in (0, 1)]
+    g = -(tilt[0] * dcol[:, None] - tilt[1] * dr[:, None])  # v_s is (x right, y up); > 0 on the line's side
+    tc = np.zeros(len(x0))
+    done = g[:, 0] <= 0
+    for k in range(2):
+        cross = ~done & (g[:, k] > 0) & (g[:, k + 1] <= 0)
+        tc[cross] = back[k] - g[cross, k] / (g[cross, k] - g[cross, k + 1])
+        done |= cross
+    valley = np.column_stack([r0 + tc * dr, c0 + tc * dcol])
+    return x0, x1, samples.max(axis=1), valley
 
 
 def strongest_line(theta, v, mask, cells, region_cells, floor, max_len, min_pixels: int = 40):
@@ -193,7 +226,7 @@ def strongest_line(theta, v, mask, cells, region_cells, floor, max_len, min_pixe
     median peak Θ_s of the lines traced to it (its own cross-section peak)."""
     from scipy.ndimage import label
 
-    x0, _, peak = traced_lines(theta, v, mask, max_len)
+    x0, _, peak, _ = traced_lines(theta, v, mask, max_len)
     in_region = np.isin(cells.ravel()[x0], region_cells) & (peak > 2.0 * floor[np.maximum(cells.ravel()[x0], 0)])
     grid = np.zeros(theta.shape, dtype=bool)
     grid.ravel()[x0[in_region]] = True
@@ -259,13 +292,17 @@ def strongest_forehead_line() -> dict[int, tuple[float, float]] | None:
     return out
 
 
-def strong_centrelines(theta, v, mask, cells, threshold: float, max_len: int, min_pixels: int = 10) -> np.ndarray:
+def strong_centrelines(theta, v, mask, cells, threshold: float, max_len: int, min_pixels: int = 10,
+                       walks=None, drawn: list | None = None) -> np.ndarray:
     """Segment rows along the centre-lines of an example's strong wrinkles at one scale: the
     8-connected centre-line pieces (in template cells, at least `min_pixels` long) whose traced
-    lines (§4.3) reach, on average, half of `threshold` — one wrinkle each."""
+    lines (§4.3) reach, on average, half of `threshold` — one wrinkle each — drawn where an artist
+    would draw them, along the valley: each centre-line pixel moves to the mean valley crossing of
+    its lines (`traced_lines`), so the two pixel rows either side of a valley become one line.
+    `drawn`, when given, receives the flat indices of the centre-line pixels drawn."""
     from scipy.ndimage import label
 
-    x0, _, peak = traced_lines(theta, v, mask, max_len)
+    x0, _, peak, valley = traced_lines(theta, v, mask, max_len, walks)
     inside = cells.ravel()[x0] >= 0
     grid = np.zeros(theta.shape, dtype=bool)
     grid.ravel()[x0[inside]] = True
@@ -276,13 +313,21 @@ def strong_centrelines(theta, v, mask, cells, threshold: float, max_len: int, mi
     keep = (mean_peak >= 0.5 * threshold) & (np.bincount(labels.ravel(), minlength=n + 1) >= min_pixels)
     keep[0] = False
     pixels = np.argwhere(keep[labels])
-    return pixel_rows(pixels, theta.shape[0], labels[pixels[:, 0], pixels[:, 1]])
+    flat = pixels[:, 0] * theta.shape[1] + pixels[:, 1]
+    count = np.bincount(x0, minlength=theta.size)[flat]
+    at = np.column_stack([np.bincount(x0, weights=valley[:, k], minlength=theta.size)[flat] for k in (0, 1)])
+    at = np.where(count[:, None] > 0, at / np.maximum(count, 1)[:, None], pixels)
+    if drawn is not None:
+        drawn.append(flat)
+    return pixel_rows(pixels, theta.shape[0], labels[pixels[:, 0], pixels[:, 1]], at)
 
 
 def strongest_texels() -> dict[str, list[float]] | None:
     """Per scale, the mean angle to n_{s−1} on the strongest 10 % of Θ_s texels of: nothing (n_s),
     the Gaussian and the statistics, with the centre-lines of the example's own wrinkles that
-    make those texels (`strong_centrelines`) drawn on n_s."""
+    make those texels (`strong_centrelines`) drawn on n_s. `own_*`: the same on the strongest
+    texels whose own traced line (§4.3) starts on a drawn centre-line (the others are tilted
+    towards a wrinkle nobody drew); `own_fraction`: their share."""
     from app.engine import detail
     from app.engine.synthesis import N_COLUMNS, Synthesizer
 
@@ -294,20 +339,29 @@ def strongest_texels() -> dict[str, list[float]] | None:
     inside = cells >= 0
     smoothed = [normals.astype(np.float32)] + list(detail.smoothed_normals(normals, mask, params.sigmas_px(SIZE)))
     maps = detail.detail_maps(normals, mask, params.sigmas_px(SIZE))
-    result = {"none": [], "gaussian": [], "statistics": []}
+    result = {f"{p}{k}": [] for p in ("", "own_") for k in ("none", "gaussian", "statistics")}
+    result["own_fraction"] = []
+    max_len = params.max_length_px(SIZE)
     for s in range(stats.n_scales):
         theta = maps.theta[s]
         threshold = np.percentile(theta[inside], 90)
-        rows = strong_centrelines(theta, maps.v[s], mask, cells, threshold, params.max_length_px(SIZE))
+        walks = _walks(theta, maps.v[s], mask, max_len)
+        drawn = []
+        rows = strong_centrelines(theta, maps.v[s], mask, cells, threshold, max_len, walks=walks, drawn=drawn)
         strongest = inside & (theta >= threshold)
+        to_centre, _, ok = walks
+        own = strongest & (ok & np.isin(to_centre, drawn[0])).reshape(theta.shape)
+        result["own_fraction"].append(float(own.sum() / max(strongest.sum(), 1)))
         target, start = smoothed[s], smoothed[s + 1]
         result["none"].append(mean_angle(start, target, strongest))
+        result["own_none"].append(mean_angle(start, target, own))
         per_scale = [np.zeros((0, N_COLUMNS))] * stats.n_scales
         per_scale[s] = rows
         for kind, entry in (("gaussian", gaussian), ("statistics", stats)):
             engine = Synthesizer(start, mask, entry, placement)
             engine.set_segments(per_scale)
             result[kind].append(mean_angle(engine.output, target, strongest))
+            result[f"own_{kind}"].append(mean_angle(engine.output, target, own))
     return result
 
 
@@ -415,6 +469,23 @@ def centerline_segments(normals, mask, cells, params, size):
     return out
 
 
+def _strongest_figures(b: dict[str, list[float]], prefix: str, texels: str) -> Iterator[Figure]:
+    """The (b) figures of one texel selection: per kind the mean over the 6 scales, the ratio
+    statistics ÷ Gaussian over all scales and over scales 3–5."""
+    name = f"realism_leeperrysmith_strongest_{prefix}"
+    note = f"per scale, {texels}, mean over the 6 scales; reference: the Gaussian"
+    mean = {k: float(np.mean(b[prefix + k])) for k in ("none", "gaussian", "statistics")}
+    for kind in ("none", "gaussian", "statistics"):
+        per = ", ".join(f"{x * 1000:.1f}" for x in b[prefix + kind])
+        yield Figure(f"{name}{kind}", mean[kind] * 1000, "mrad", mean["gaussian"] * 1000, None,
+                     note=f"{note}; per scale {per}")
+    yield Figure(f"{name}ratio", mean["statistics"] / mean["gaussian"], "×", mean["none"] / mean["gaussian"], 0.8,
+                 note="statistics ÷ Gaussian; reference: nothing ÷ Gaussian")
+    mid = {k: float(np.mean(b[prefix + k][2:5])) for k in ("none", "gaussian", "statistics")}
+    yield Figure(f"{name}mid_ratio", mid["statistics"] / mid["gaussian"], "×", mid["none"] / mid["gaussian"], 0.8,
+                 note="the same over scales 3–5")
+
+
 def run(select: list[str]) -> Iterator[Figure]:
     from app.engine import profiles
     from app.engine.detail import smoothed_normals
@@ -432,17 +503,10 @@ def run(select: list[str]) -> Iterator[Figure]:
     if any(wanted(n, select) for n in names):
         b = strongest_texels()
         if b is not None:
-            note = "per scale, strongest 10 % of Θ_s texels, mean over the 6 scales; reference: the Gaussian"
-            mean = {k: float(np.mean(v)) for k, v in b.items()}
-            for kind in ("none", "gaussian", "statistics"):
-                per = ", ".join(f"{x * 1000:.1f}" for x in b[kind])
-                yield Figure(f"realism_leeperrysmith_strongest_{kind}", mean[kind] * 1000, "mrad",
-                             mean["gaussian"] * 1000, None, note=f"{note}; per scale {per}")
-            yield Figure("realism_leeperrysmith_strongest_ratio", mean["statistics"] / mean["gaussian"], "×",
-                         mean["none"] / mean["gaussian"], 0.8, note="statistics ÷ Gaussian; reference: nothing ÷ Gaussian")
-            mid = {k: float(np.mean(v[2:5])) for k, v in b.items()}
-            yield Figure("realism_leeperrysmith_strongest_mid_ratio", mid["statistics"] / mid["gaussian"], "×",
-                         mid["none"] / mid["gaussian"], 0.8, note="the same over scales 3–5")
+            yield from _strongest_figures(b, "", "strongest 10 % of Θ_s texels")
+            share = ", ".join(f"{x:.2f}" for x in b["own_fraction"])
+            yield from _strongest_figures(b, "own_", f"those of them whose own traced line starts on a drawn "
+                                                     f"centre-line (per scale {share} of them)")
     if any(wanted(f"wrinkle_{k}", select) for k in ("parallel", "end", "tip", "streak", "centre")):
         ours, paper = synthesis_figures("sum"), synthesis_figures("paper")
         targets = {"parallel_off_sum": 0.10, "end_jump": 0.25, "tip_over_middle": 1.1, "streak_spread": 0.02,
