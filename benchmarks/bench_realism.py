@@ -8,8 +8,10 @@ Every figure compares the statistics with a Gaussian furrow profile fitted globa
   pores alone, against the furrowed face; statistics target ≤ 0.5× nothing. The paper's plain
   mean of Eq. 2 is printed beside.
 - `realism_leeperrysmith_strongest_*` (b): the Lee Perry-Smith example, scale by scale: the
-  centre-lines of its wrinkles that make its strongest 10 % of detail texels (Θ_s) drawn on its
-  n_s, against n_{s−1}, on those texels; statistics target ≤ 0.8× the Gaussian.
+  centre-lines of its wrinkles that make its strongest 10 % of detail texels (Θ_s) drawn along
+  their valleys on its n_s, against n_{s−1}, on those texels; statistics target ≤ 0.8× the
+  Gaussian. `..._own_*`: the same on those of the texels whose own traced line starts on a
+  drawn centre-line.
 - `realism_{demo,leeperrysmith}_*`: self-reconstruction over the whole mask (the centre-lines
   of the strong wrinkles of every scale drawn on n_m, against n_0): it moves little whatever is
   drawn, kept for reference.
