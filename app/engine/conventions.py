@@ -12,9 +12,19 @@ import math
 
 import numpy as np
 
-DEFAULT_SIZE = 1024
 REFERENCE_SIZE = 1024
 """Parameters in pixels are given at this map size and scaled by `N / REFERENCE_SIZE`."""
+
+# The defaults the CLI, the dialogs and the guides share (one place, so they cannot disagree).
+
+DEFAULT_SIZE = 1024
+"""Map size N that meshes, photos and images are resampled to unless told otherwise."""
+
+DEFAULT_STRENGTH_PX = 4.0
+"""Height of a displacement image's full grey range, px at N = 1024."""
+
+DEFAULT_MARGIN_PX = 16
+"""Padding of exported maps around each UV island, px at N = 1024 (what bakers call the margin)."""
 
 SIGMAS_AT_1024 = (2.0, 4.0, 6.0, 10.0, 18.0, 32.0)
 """Gaussian standard deviations of the m = 6 scales (paper §6.1)."""
@@ -39,6 +49,11 @@ NEIGHBOUR_DCOL = np.array([1, 1, 0, -1, -1, -1, 0, 1], dtype=np.int64)
 def scale_px(value_at_1024: float, size: int) -> float:
     """A length given in pixels at N = 1024, expressed in pixels of a size-N map."""
     return float(value_at_1024) * size / REFERENCE_SIZE
+
+
+def margin_px(size: int) -> int:
+    """The default export margin in texels of a size-N map (16 at 1024)."""
+    return int(round(scale_px(DEFAULT_MARGIN_PX, size)))
 
 
 def sigmas_px(size: int, sigmas_at_1024: tuple[float, ...] = SIGMAS_AT_1024) -> np.ndarray:

@@ -8,10 +8,14 @@ Decisions:
 - Integer files (PNG, JPEG) store `c = (n + 1) / 2` and are decoded as `n = 2c − 1`. EXR
   (float) files are assumed to store the vector components directly, in [−1, 1]; values
   outside that range are refused rather than guessed at.
-- Texels whose three stored channels are exactly zero (black, or the zero vector in an EXR)
-  are the padding that bakers leave around UV islands: they are outside the mask, not an
-  error. Black can never encode a unit normal, so the rule is unambiguous. With a fourth
-  (alpha) channel, alpha = 0 is outside the mask too.
+- A map written by Wrinkle Studio carries its mask (`MASK_TEXT_KEY` text chunk of a PNG,
+  `MASK_EXR_ATTRIBUTE` of an EXR, see `mask_to_text`): its texels outside the mask hold
+  padding and the flat normal, which a reader cannot tell from the surface, so the stored
+  mask is the mask.
+- Other maps: texels whose three stored channels are exactly zero (black, or the zero vector
+  in an EXR) are the padding that some bakers leave around UV islands: they are outside the
+  mask, not an error. Black can never encode a unit normal, so the rule is unambiguous. With
+  a fourth (alpha) channel, alpha = 0 is outside the mask too.
 - NaN or infinite values anywhere, and texels inside the mask whose vector is shorter than
   `MIN_LENGTH` (no usable direction, e.g. mid-grey), refuse the whole map (SPEC §10).
   Other lengths are renormalized: JPEG and 8-bit quantization leave many a little off 1.
@@ -21,20 +25,27 @@ Decisions:
 
 from __future__ import annotations
 
+import base64
+import binascii
 import math
 import os
+import zlib
 
 import numpy as np
 from scipy import sparse
 
 from app.engine import conventions
-from app.engine.imagefiles import ImageFileError, image_format, read_image
+from app.engine.imagefiles import ImageFileError, image_format, read_exr_header, read_image, read_png_text
 
 MIN_LENGTH = 0.01
 """Decoded vectors shorter than this (inside the mask) have no reliable direction."""
 
 DIRECT_TOLERANCE = 0.01
 """Slack on the [−1, 1] range of EXR components (half-float rounding of unit vectors)."""
+
+MASK_TEXT_KEY = "normal:mask"
+MASK_EXR_ATTRIBUTE = "normalMask"
+"""Where a written normal map keeps its mask (a PNG text chunk, an EXR string attribute)."""
 
 _FLAT = np.array([0.0, 0.0, 1.0], dtype=np.float32)
 
@@ -120,7 +131,8 @@ def load_normal_map(path: str | os.PathLike, size: int | None = None, flip_green
                     encoding: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Read a normal-map image (PNG/JPEG/EXR) → (normals, mask), resampled to `size`.
 
-    `encoding` defaults to "direct" for EXR and "unorm" otherwise (see the module notes).
+    `encoding` defaults to "direct" for EXR and "unorm" otherwise (see the module notes). The
+    mask is the one stored in the file when it has one, else black (or transparent) texels.
     Shrinking averages areas, growing interpolates linearly (see `resample`). Only valid
     texels contribute; a resampled texel is valid when at least half of its footprint is,
     and is renormalized.
@@ -131,9 +143,52 @@ def load_normal_map(path: str | os.PathLike, size: int | None = None, flip_green
         encoding = "direct" if fmt == "exr" else "unorm"
     normals, mask = decode_normal_map(values, flip_green=flip_green, source=str(path),
                                       encoding=encoding)
+    stored = stored_mask(path, normals.shape[:2])
+    if stored is not None:
+        mask = mask & stored
+        if not mask.any():
+            raise ImageFileError(path, "normal map's stored mask selects no texel")
+        normals[~mask] = _FLAT
     if size is None or int(size) == normals.shape[0]:
         return normals, mask
     return resample_normals(normals, mask, _check_size(size))
+
+
+def mask_to_text(mask: np.ndarray) -> str:
+    """A mask as text for a file's metadata: `"<rows>x<cols>:zlib-base64:<packed bits>"`."""
+    m = np.asarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"a mask must be (N, N), not {m.shape}")
+    packed = zlib.compress(np.packbits(m, axis=None).tobytes(), 9)
+    return f"{m.shape[0]}x{m.shape[1]}:zlib-base64:{base64.b64encode(packed).decode('ascii')}"
+
+
+def mask_from_text(text: str, shape: tuple[int, int], source: str = "<text>") -> np.ndarray:
+    """Inverse of `mask_to_text`, checked against the image's `shape`."""
+    try:
+        size, encoding, data = str(text).split(":", 2)
+        rows, cols = (int(x) for x in size.split("x"))
+        if encoding != "zlib-base64":
+            raise ValueError(encoding)
+        bits = np.frombuffer(zlib.decompress(base64.b64decode(data, validate=True)), dtype=np.uint8)
+        mask = np.unpackbits(bits, count=rows * cols).reshape(rows, cols).astype(bool)
+    except (ValueError, TypeError, zlib.error, binascii.Error) as exc:
+        raise ImageFileError(source, f"unreadable stored mask ({type(exc).__name__})") from exc
+    if mask.shape != tuple(shape):
+        raise ImageFileError(source, f"stored mask is {cols}×{rows} but the image is {shape[1]}×{shape[0]}")
+    return mask
+
+
+def stored_mask(path: str | os.PathLike, shape: tuple[int, int]) -> np.ndarray | None:
+    """The mask a written normal map keeps in its metadata (see the module notes), or None."""
+    fmt = image_format(path)
+    if fmt == "png":
+        text = read_png_text(path).get(MASK_TEXT_KEY)
+    elif fmt == "exr":
+        text = read_exr_header(path).get(MASK_EXR_ATTRIBUTE)
+    else:
+        return None
+    return None if text is None else mask_from_text(text, shape, str(path))
 
 
 def resample_normals(normals: np.ndarray, mask: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
