@@ -25,6 +25,17 @@ constant per piece of surface):
 - `fft`: Frankot–Chellappa, the classical projection onto integrable fields by FFT. It
   assumes a periodic image, so non-periodic heights get errors at the borders; slopes
   outside the mask count as flat. Kept as the reference the benchmark compares with.
+
+The `delta` height (what strokes added) is local: only the texels whose normals changed and a
+`margin` around them (`DELTA_MARGIN_AT_1024`) are solved for, and the height is exactly 0
+beyond. With `lsq` each connected piece of that window is a least-squares Poisson problem
+with the same edges as above and a zero (Dirichlet) border where it meets the rest of the
+mask, solved by CG preconditioned with the exact sine-transform (DST-I) solve of its bounding
+box (a window the mask fills is solved in one step). A zero border is exact for a change
+whose slopes integrate to zero across it, which a wrinkle's odd cross-section does; the
+global solve instead spreads every non-integrable residue over the whole face and shifts it
+by the change's mean. `dm11` deltas are local by construction (rays of `length`); only the
+`fft` reference stays global.
 """
 
 from __future__ import annotations
@@ -44,6 +55,12 @@ MIN_NZ = 0.05
 DM11_RAYS = 16
 DM11_LENGTH_AT_1024 = 64
 """Default ray length of `dm11` in pixels at N = 1024 (scaled with the map size)."""
+
+DELTA_MARGIN_AT_1024 = 16.0
+"""How far the local `delta` solve reaches beyond the changed texels, px at N = 1024."""
+
+CHANGE_TOLERANCE = 1e-6
+"""Normals that differ by less than this (per component) are unchanged by the strokes."""
 
 _WORKERS = max(1, os.cpu_count() or 1)
 
@@ -114,17 +131,56 @@ full_height = integrate
 
 
 def delta_height(output_normals: np.ndarray, input_normals: np.ndarray, mask: np.ndarray | None = None,
-                 texel_size: float | np.ndarray = 1.0, method: str = "lsq", **options) -> np.ndarray:
-    """Height of what the strokes added (SPEC §7 `delta`): ∫ output − ∫ input.
+                 texel_size: float | np.ndarray = 1.0, method: str = "lsq", margin: float | None = None,
+                 **options) -> np.ndarray:
+    """Height of what the strokes added (SPEC §7 `delta`): the slope difference integrated locally.
 
-    Every method is linear in the slopes, so this integrates the slope difference once.
+    Exactly 0 further than `margin` px (default `DELTA_MARGIN_AT_1024`, scaled with the map)
+    from every texel whose normal changed, for `lsq` and `dm11` (within `length` for dm11);
+    `fft` integrates globally (see the module notes).
     """
-    m = None if mask is None else _mask(mask, np.shape(output_normals)[:2])
-    ox, oy = slopes(output_normals, texel_size, m)
-    ix, iy = slopes(input_normals, texel_size, m)
-    if ox.shape != ix.shape:
-        raise ValueError(f"output and input normal maps differ in size: {ox.shape} and {ix.shape}")
-    return integrate_slopes(ox - ix, oy - iy, m, method, **options)
+    if np.shape(output_normals) != np.shape(input_normals):
+        raise ValueError(f"output and input normal maps differ in size: {np.shape(output_normals)} and "
+                         f"{np.shape(input_normals)}")
+    m = _mask(mask, np.shape(output_normals)[:2])
+    gx, gy = slopes(relative_normals(output_normals, input_normals), texel_size, m)
+    if method not in METHODS:
+        raise ValueError(f"unknown height method {method!r}; expected one of {', '.join(METHODS)}")
+    if not m.any():
+        raise ValueError("the mask has no valid texels")
+    difference = np.abs(np.asarray(output_normals, dtype=np.float64) - np.asarray(input_normals, dtype=np.float64))
+    changed = m & (difference.max(axis=-1) > CHANGE_TOLERANCE)
+    if not changed.any():
+        return np.zeros(m.shape, dtype=np.float32)
+    if method == "fft":
+        return frankot_chellappa(gx, gy, m)
+    if method == "dm11":
+        return dm11(gx, gy, m, zero_mean=False, **options)
+    if margin is None:
+        margin = DELTA_MARGIN_AT_1024 * max(m.shape) / 1024.0
+    if not float(margin) >= 1.0:
+        raise ValueError(f"delta margin must be at least 1 px, not {margin}")
+    return local_lsq(gx, gy, m, changed, float(margin), **options)
+
+
+def relative_normals(output_normals: np.ndarray, input_normals: np.ndarray) -> np.ndarray:
+    """The output normals in the frame of the input ones: each turned by the smallest rotation
+    that takes its input normal to +z.
+
+    What strokes add, as the surface they were drawn on sees it: a displaced mesh moves along
+    its own normal, and a slope measured against a tilted input would make a wrinkle's two
+    walls differ by the tilt (`1/n_z²`), leaving a step across it that the height must carry.
+    """
+    out = np.asarray(output_normals, dtype=np.float64)
+    base = np.asarray(input_normals, dtype=np.float64)
+    base = base / np.maximum(np.linalg.norm(base, axis=-1, keepdims=True), 1e-12)
+    nx, ny, nz = base[..., 0], base[..., 1], base[..., 2]
+    k = 1.0 / np.maximum(1.0 + nz, 1e-9)
+    x, y, z = out[..., 0], out[..., 1], out[..., 2]
+    # Rotation about the axis n × z (Rodrigues with the axis unnormalised, c = n_z).
+    return np.stack([x * (1.0 - k * nx * nx) - k * nx * ny * y - nx * z,
+                     -k * nx * ny * x + y * (1.0 - k * ny * ny) - ny * z,
+                     nx * x + ny * y + nz * z], axis=-1)
 
 
 def integrate_slopes(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray | None = None, method: str = "lsq",
@@ -237,6 +293,106 @@ def _pcg(rhs: np.ndarray, mask: np.ndarray, col_edges: np.ndarray, row_edges: np
     return x
 
 
+def local_lsq(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, changed: np.ndarray, margin: float,
+              tol: float = 1e-5, max_iter: int = 300) -> np.ndarray:
+    """Least squares of the slopes on the texels within `margin` px of `changed`, 0 elsewhere.
+
+    Each 4-connected piece of that window is solved on its own (see the module notes); a
+    piece that meets no other mask texel (a whole UV island) has nothing to be zero against
+    and gets zero mean instead.
+    """
+    window = mask & (ndimage.distance_transform_edt(~changed) <= margin)
+    labels, count = ndimage.label(window)
+    height = np.zeros(mask.shape)
+    rows, cols = mask.shape
+    for k, box in enumerate(ndimage.find_objects(labels), start=1):
+        r0, r1 = max(box[0].start - 1, 0), min(box[0].stop + 1, rows)
+        c0, c1 = max(box[1].start - 1, 0), min(box[1].stop + 1, cols)
+        frame = (slice(r0, r1), slice(c0, c1))
+        inner = (slice(box[0].start - r0, box[0].stop - r0), slice(box[1].start - c0, box[1].stop - c0))
+        piece = labels[frame] == k
+        solved = _dirichlet_solve(gx[frame], gy[frame], mask[frame], piece, inner, tol, max_iter)
+        height[frame][piece] = solved[piece]
+    return height.astype(np.float32)
+
+
+def _dirichlet_solve(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, piece: np.ndarray,
+                     inner: tuple[slice, slice], tol: float, max_iter: int) -> np.ndarray:
+    """Heights on `piece` with the masked edges of `lsq` and h = 0 on every other mask texel.
+
+    The arrays are a frame one texel wider than the piece's box `inner` (where the map allows);
+    CG is preconditioned by the DST-I solve on `inner` with zero beyond it.
+    """
+    col_edges = mask[:, :-1] & mask[:, 1:] & (piece[:, :-1] | piece[:, 1:])
+    row_edges = mask[:-1, :] & mask[1:, :] & (piece[:-1, :] | piece[1:, :])
+    col_flux, row_flux = _edge_fluxes(gx, -gy)
+    rhs = _divergence(col_flux * col_edges, row_flux * row_edges) * piece
+    x = np.zeros_like(rhs)
+    target = tol * float(np.sqrt(np.sum(rhs * rhs)))
+    if target == 0.0:
+        return x
+    lam = _dirichlet_eigenvalues((inner[0].stop - inner[0].start, inner[1].stop - inner[1].start))
+    r = rhs.copy()
+    p = np.zeros_like(rhs)
+    ap = np.empty_like(rhs)
+    z = np.zeros_like(rhs)
+    rz_old = 0.0
+    for _ in range(max_iter):
+        spectrum = sfft.dstn(r[inner], type=1, norm="ortho", workers=_WORKERS)
+        spectrum /= lam
+        z[inner] = sfft.idstn(spectrum, type=1, norm="ortho", workers=_WORKERS, overwrite_x=True)
+        z *= piece
+        rz = float(np.sum(z * r))
+        p *= rz / rz_old if rz_old else 0.0
+        p += z
+        rz_old = rz
+        alpha = rz / _dirichlet_times(p, col_edges, row_edges, piece, ap)
+        x += alpha * p
+        r -= alpha * ap
+        if float(np.sum(r * r)) <= target * target:
+            break
+    touching = ndimage.binary_dilation(piece, structure=ndimage.generate_binary_structure(2, 1))
+    if not (touching & mask & ~piece).any():
+        x[piece] -= x[piece].mean()
+    return x
+
+
+@functools.lru_cache(maxsize=64)
+def _dirichlet_eigenvalues(shape: tuple[int, int]) -> np.ndarray:
+    """DST-I eigenvalues of the graph Laplacian on a `shape` grid with zeros beyond it."""
+    rows = 2.0 - 2.0 * np.cos(np.pi * np.arange(1, shape[0] + 1) / (shape[0] + 1))
+    cols = 2.0 - 2.0 * np.cos(np.pi * np.arange(1, shape[1] + 1) / (shape[1] + 1))
+    lam = rows[:, None] + cols[None, :]
+    lam.setflags(write=False)
+    return lam
+
+
+@numba.njit(cache=True)
+def _dirichlet_times(p, col_edges, row_edges, piece, out):
+    """`out = A p` on `piece` (0 elsewhere) for the Laplacian of the given edges with p = 0 off
+    the piece; returns `pᵀ A p`."""
+    rows, cols = p.shape
+    total = 0.0
+    for i in range(rows):
+        for j in range(cols):
+            if not piece[i, j]:
+                out[i, j] = 0.0
+                continue
+            s = 0.0
+            v = p[i, j]
+            if j > 0 and col_edges[i, j - 1]:
+                s += v - p[i, j - 1]
+            if j < cols - 1 and col_edges[i, j]:
+                s += v - p[i, j + 1]
+            if i > 0 and row_edges[i - 1, j]:
+                s += v - p[i - 1, j]
+            if i < rows - 1 and row_edges[i, j]:
+                s += v - p[i + 1, j]
+            out[i, j] = s
+            total += v * s
+    return total
+
+
 @numba.njit(cache=True, parallel=True)
 def _laplacian_times(p, col_edges, row_edges, out):
     """`out = A p` for the masked graph Laplacian; returns `pᵀ A p`."""
@@ -296,7 +452,7 @@ def _step(x, r, p, ap, alpha, r32):
 
 
 def dm11(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, rays: int = DM11_RAYS,
-         length: float | None = None) -> np.ndarray:
+         length: float | None = None, zero_mean: bool = True) -> np.ndarray:
     """Dmitriev–Makarov ray integration (see the module notes).
 
     The rays follow the primitive integer steps of a (2r+1)² stencil — 8, 16, 32 or 48
@@ -304,6 +460,8 @@ def dm11(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, rays: int = DM11_RAYS
     integral is a difference of prefix sums along its line: O(rays · N²) for any `length`.
     Each direction is weighted by the angle it covers, so the average approximates the mean
     over a circle. `length` is in pixels (default 64 px at N = 1024, scaled with the map).
+    Without `zero_mean` the heights are left as the rays give them: exactly 0 where every
+    ray crosses zero slopes only (what `delta_height` wants).
     """
     stencil, weights = _ray_stencil(int(rays))
     if length is None:
@@ -321,6 +479,8 @@ def dm11(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, rays: int = DM11_RAYS
         _ray_rises(backward, np.ascontiguousarray(mask[::-1, ::-1]), dc, dr, steps, weight,
                    total[::-1, ::-1], used[::-1, ::-1])
     height = np.divide(total, used, out=np.zeros_like(total), where=used > 0)
+    if not zero_mean:
+        return np.where(mask, height, 0.0).astype(np.float32)
     return _zero_mean_per_component(height, mask)
 
 
