@@ -99,7 +99,7 @@ def _bilinear_map(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 def render_face(maps, normals: np.ndarray, size: int = 768, zoom: float = 1.0, pan: tuple[float, float] = (0.0, 0.0),
                 light: tuple[float, float, float] = (-0.25, 0.85, 0.45), albedo: float = 0.82,
-                target: np.ndarray | None = None) -> np.ndarray:
+                target: np.ndarray | None = None, mesh=None) -> np.ndarray:
     """The mesh of face maps rendered headless with a tangent-space normal map (uint8 RGB).
 
     Orthographic, looking at the face (`facemaps.face_view`) with the eyes-to-chin direction
@@ -107,11 +107,14 @@ def render_face(maps, normals: np.ndarray, size: int = 768, zoom: float = 1.0, p
     (right, up), or `target` (a point on the mesh) is put in the middle. `light` is a
     direction in the view's frame (x right, y up, z towards the viewer): the default comes from
     above at a grazing angle, where wrinkles read. Texels the maps do not hold are shaded with
-    the mesh's own normals.
+    the mesh's own normals. With `mesh` (a `facemaps.MeshData`, e.g. an exported displaced
+    mesh read back) that mesh is drawn instead, in the same view, shaded with its own vertex
+    normals alone (`normals` unused).
     """
     from app.engine import facemaps
 
-    mesh = maps.mesh
+    own_only = mesh is not None
+    mesh = maps.mesh if mesh is None else mesh
     centre, forward, height, _ = facemaps.face_view(maps)
     up = np.array([0.0, 1.0, 0.0])
     if maps.landmarks_uv is not None and maps.positions is not None:
@@ -138,7 +141,8 @@ def render_face(maps, normals: np.ndarray, size: int = 768, zoom: float = 1.0, p
     own = values[covered][:, 2:5].astype(np.float64)
     inside = np.all((uv >= 0.0) & (uv <= 1.0), axis=1)
     held = np.zeros(len(uv), dtype=bool)
-    held[inside] = _bilinear_map(maps.mask.astype(np.float64), uv[inside]) > 0.999
+    if not own_only:
+        held[inside] = _bilinear_map(maps.mask.astype(np.float64), uv[inside]) > 0.999
     world = own.copy()
     if held.any():
         frame = _bilinear_map(maps.frame.astype(np.float64), uv[held])
