@@ -288,8 +288,9 @@ def batch_extract(models: Sequence[str | os.PathLike], store: str, *, landmarks_
                   landmarks: str | None = None, load_options: dict[str, Any] | None = None, **run) -> Summary:
     """Statistics of every model stored in `store` as the entry named by its file stem; models
     whose entry exists are skipped. `load_options` are `load_face`'s keywords (size, default
-    None: an image's own size; displacement, photo, ...); `run` goes to `run_jobs` (client,
-    scheduler, workers, on_outcome)."""
+    as `wrinkles extract`: `pipeline.extraction_size`; displacement, photo, ...); `run` goes to
+    `run_jobs` (client, scheduler, workers, on_outcome)."""
+    from app.engine.pipeline import extraction_size
     from stats_library.registry import open_store
     from stats_library.stores.hdf5 import check_entry_name
 
@@ -311,6 +312,7 @@ def batch_extract(models: Sequence[str | os.PathLike], store: str, *, landmarks_
             settled.append(_failure(path, exc, time.perf_counter()))
             continue
         load = {"size": None, **(load_options or {})}
+        load["size"] = extraction_size(path, load["size"])
         jobs.append({"source": path, "entry": entry, "landmarks": marks, "load": load})
     return run_jobs("extract", jobs, extract_task, settled, **run)
 

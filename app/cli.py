@@ -33,6 +33,42 @@ def _positive_size(text: str) -> int:
     return size
 
 
+def _margin(text: str) -> int:
+    try:
+        margin = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--margin must be a whole number of texels, not {text!r}") from None
+    if not 0 <= margin <= 4096:
+        raise argparse.ArgumentTypeError(f"--margin {margin} is outside 0..4096")
+    return margin
+
+
+def _subdivide(text: str) -> str | int:
+    from app.engine.export import subdivision_levels
+
+    text = text.strip().lower()
+    try:
+        subdivision_levels(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--subdivide: {exc}") from None
+    return int(text) if text.isdigit() else text
+
+
+def _add_export_options(p: argparse.ArgumentParser, mesh: bool = True) -> None:
+    """`--margin` (and `--subdivide` for commands that write a displaced mesh)."""
+    from app.engine import conventions
+
+    p.add_argument("--margin", type=_margin, default=None, metavar="PX",
+                   help="pad each UV island of the exported maps outwards by PX texels (their nearest edge "
+                   f"value; the flat normal beyond) so mipmaps and seams do not bleed (default "
+                   f"{conventions.DEFAULT_MARGIN_PX} at N = {conventions.REFERENCE_SIZE}, scaled with N)")
+    if mesh:
+        p.add_argument("--subdivide", type=_subdivide, default="texel", metavar="none|texel|K",
+                       help="displaced mesh: split its triangles where the height varies to one texel of the map "
+                       "(texel, default), K times, or not at all (none); never beyond a cap of about two million "
+                       "triangles (report.json says where it stopped)")
+
+
 def _load_example(args):
     """The face given on the command line as `FaceMaps` (§2, §12 FACE/SOURCE arguments)."""
     from app.engine import facemaps
@@ -57,6 +93,8 @@ def _load_options(args) -> dict:
 
 def _add_face_options(p: argparse.ArgumentParser) -> None:
     """The options of `_load_example`, shared by `maps` and `extract`."""
+    from app.engine import conventions
+
     p.add_argument("--landmarks", metavar="L.json", help="landmarks: [x, y, z] for a mesh, [u, v] for an image, "
                    "a photo (its own u, v) or a mesh's own UVs")
     p.add_argument("--texture", metavar="IMG", help="mesh only: detail texture in the mesh's UVs (tangent-space "
@@ -68,7 +106,8 @@ def _add_face_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--photo", action="store_true", help="SOURCE is a photo (approximate: normals from shading)")
     p.add_argument("--displacement", type=float, metavar="STRENGTH", default=None,
                    help="SOURCE (or --texture) is a height image; STRENGTH = height of the full grey range in "
-                   "pixels of the map; with --photo, k of the height proxy")
+                   f"pixels of the map (of size N; the app's default is {conventions.DEFAULT_STRENGTH_PX:g} at "
+                   f"N = {conventions.REFERENCE_SIZE}); with --photo, k of the height proxy")
     p.add_argument("--flip-green", action="store_true", help="the normal map is DirectX (−Y)")
 
 
@@ -88,6 +127,7 @@ def _progress_printer(quiet: bool):
 
 def cmd_extract(args) -> int:
     from app.engine import profiles
+    from app.engine.pipeline import extraction_size
     from stats_library.registry import open_store
 
     store = open_store(args.store)
@@ -96,6 +136,7 @@ def cmd_extract(args) -> int:
     check_entry_name(args.name)
     if not args.overwrite and args.name in store.list():
         raise UsageError(f"{args.store}: entry '{args.name}' exists already (use --overwrite to replace it)")
+    args.size = extraction_size(args.source, args.size)
     face = _load_example(args)
     stats = profiles.extract_statistics(
         face.normals, face.mask, face.placement, progress=_progress_printer(args.quiet),
@@ -287,7 +328,8 @@ def cmd_stats_eval(args) -> int:
 def cmd_demo(args) -> int:
     from app.engine import demo
 
-    report = demo.run_demo(Path(args.output), size=args.size, progress=_progress_printer(args.quiet))
+    report = demo.run_demo(Path(args.output), size=args.size, progress=_progress_printer(args.quiet),
+                           margin=args.margin, subdivide=args.subdivide)
     for name in report["outputs"]:
         print(Path(args.output) / name)
     return 0
@@ -318,7 +360,7 @@ def cmd_height(args) -> int:
             raise ImageFileError(args.mask, "mask selects no valid texel of the normal map")
     heights = height.integrate(normals, mask, texel_size=args.texel_size or 1.0, method=args.method)
     units = "px" if args.texel_size is None else "texel-size units"
-    written = export.write_height(output, heights, units=units, mask=mask, header={
+    written = export.write_height(output, heights, units=units, mask=mask, margin=args.margin, header={
         "method": args.method, "texelSize": repr(args.texel_size or 1.0), "source": Path(args.normalmap).name})
     for path in written:
         print(path)
@@ -357,7 +399,8 @@ def _synthesis_options(args) -> dict:
     if args.gain <= 0:
         raise UsageError(f"--gain must be positive, not {args.gain}")
     return {"mode": args.mode, "gain": args.gain, "height_method": args.height, "mesh_format": args.mesh_format,
-            "displace": args.displace, "normal_convention": "directx" if args.directx else "opengl"}
+            "displace": args.displace, "normal_convention": "directx" if args.directx else "opengl",
+            "margin": args.margin, "subdivide": args.subdivide}
 
 
 def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
@@ -369,6 +412,7 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--displace", choices=["delta", "full"], default="delta",
                    help="displace the mesh by what the strokes added (delta, default) or by all detail (full)")
     p.add_argument("--directx", action="store_true", help="write normal maps with DirectX (−Y) green")
+    _add_export_options(p)
 
 
 def _print_outcome(outcome) -> None:
@@ -442,6 +486,8 @@ def cmd_gui(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from app.engine import conventions
+
     parser = argparse.ArgumentParser(prog="wrinkles", description="Wrinkle Studio: realistic facial wrinkles "
                                      "from sketchy drawings, augmented with statistics of example faces.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -465,11 +511,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--texel-size", type=float, default=None, metavar="L",
                    help="world length of one texel (default: heights in pixels)")
     p.add_argument("--flip-green", action="store_true", help="the normal map is DirectX (−Y)")
+    _add_export_options(p, mesh=False)
     p.set_defaults(func=cmd_height)
 
     p = sub.add_parser("demo", help="the pipeline on the built-in demo face, headless")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the outputs")
-    p.add_argument("--size", type=_positive_size, default=1024, help="map size N (default 1024)")
+    p.add_argument("--size", type=_positive_size, default=conventions.DEFAULT_SIZE,
+                   help=f"map size N (default {conventions.DEFAULT_SIZE})")
+    _add_export_options(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=cmd_demo)
 
@@ -479,7 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-s", "--store", required=True, metavar="STORE", help="statistics store URI (h5:lib.h5 or lib.h5)")
     p.add_argument("-n", "--name", required=True, metavar="NAME", help="entry name")
     p.add_argument("--size", type=_positive_size, default=None, help="resample the maps to N × N first "
-                   "(meshes and photos: default 1024)")
+                   f"(default {conventions.DEFAULT_SIZE} for meshes, photos and images, whatever their own size; "
+                   "a face-maps file keeps its own)")
     _add_face_options(p)
     p.add_argument("--description", metavar="TEXT", help="free text stored with the entry")
     p.add_argument("--overwrite", action="store_true", help="replace an existing entry of that name")
@@ -490,7 +540,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("source", metavar="MODEL", help="mesh (OBJ, PLY, STL, OFF, GLB, GLTF), normal-map image, or "
                    "with --photo a photo")
     p.add_argument("-o", "--output", required=True, metavar="FACE.h5", help="face-maps file to write")
-    p.add_argument("--size", type=_positive_size, default=1024, help="map size N (default 1024)")
+    p.add_argument("--size", type=_positive_size, default=conventions.DEFAULT_SIZE,
+                   help=f"map size N (default {conventions.DEFAULT_SIZE})")
     _add_face_options(p)
     p.set_defaults(func=cmd_maps)
 
@@ -499,7 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", required=True, metavar="STORE#NAME", help="statistics entry")
     p.add_argument("--strokes", required=True, metavar="S.json", help="stroke set (*.strokes.json)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the outputs")
-    p.add_argument("--size", type=_positive_size, default=None, help="map size N for meshes (default 1024)")
+    p.add_argument("--size", type=_positive_size, default=None, help=f"map size N for meshes (default {conventions.DEFAULT_SIZE})")
     p.add_argument("--landmarks", metavar="L.json", help="landmarks of FACE (3D for meshes, [u, v] for images)")
     p.add_argument("--flip-green", action="store_true", help="FACE's normal map is DirectX (−Y)")
     _add_synthesis_options(p)
@@ -511,7 +562,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = bsub.add_parser("extract", help="statistics of many example faces into one library (entry = file stem)")
     p.add_argument("models", metavar="MODEL", nargs="+", help="face-maps files, meshes or images (as for extract)")
     p.add_argument("-s", "--store", required=True, metavar="STORE", help="statistics store URI")
-    p.add_argument("--size", type=_positive_size, default=None, help="resample the maps to N × N first")
+    p.add_argument("--size", type=_positive_size, default=None, help="resample the maps to N × N first "
+                   f"(default {conventions.DEFAULT_SIZE}; face-maps files keep their own)")
     p.add_argument("--landmarks-dir", metavar="DIR", help="landmarks of each MODEL as DIR/<stem>.json or "
                    "DIR/<stem>.landmarks.json (default: <stem>.landmarks.json beside it, else --landmarks)")
     _add_face_options(p)
@@ -524,7 +576,7 @@ def build_parser() -> argparse.ArgumentParser:
     which.add_argument("--recipe", metavar="R.json", help="statistics recipe (JSON), evaluated once per worker")
     p.add_argument("--strokes", required=True, metavar="S.json", help="stroke set (*.strokes.json)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for one sub-folder per face")
-    p.add_argument("--size", type=_positive_size, default=None, help="map size N for meshes (default 1024)")
+    p.add_argument("--size", type=_positive_size, default=None, help=f"map size N for meshes (default {conventions.DEFAULT_SIZE})")
     p.add_argument("--landmarks-dir", metavar="DIR", help="landmarks of each FACE as DIR/<stem>.json or "
                    "DIR/<stem>.landmarks.json (default: <stem>.landmarks.json beside it)")
     p.add_argument("--flip-green", action="store_true", help="the faces' normal maps are DirectX (−Y)")

@@ -140,14 +140,15 @@ def test_failed_face_is_reported_and_the_others_finish(assets, client, tmp_path,
 def test_batch_extract_into_one_library(assets, client, tmp_path):
     models = assets["faces"][:3]
     lib = tmp_path / "scans.h5"
-    summary = batch.batch_extract(models, str(lib), client=client)
+    summary = batch.batch_extract(models, str(lib), client=client, load_options={"size": 128})
     assert [o.status for o in summary.outcomes] == ["done"] * 3, summary.line()
     assert HDF5Store(lib).list() == sorted(m.stem for m in models)
-    assert cli.main(["extract", str(models[1]), "-s", str(tmp_path / "single.h5"), "-n", "one", "-q"]) == 0
+    assert cli.main(["extract", str(models[1]), "-s", str(tmp_path / "single.h5"), "-n", "one", "-q",
+                     "--size", "128"]) == 0
     ours, theirs = HDF5Store(lib).get(models[1].stem), HDF5Store(tmp_path / "single.h5").get("one")
     assert np.array_equal(ours.theta, theirs.theta) and np.array_equal(ours.lines, theirs.lines)
     assert ours.source == theirs.source
-    again = batch.batch_extract(models, str(lib), client=client)
+    again = batch.batch_extract(models, str(lib), client=client, load_options={"size": 128})
     assert [o.status for o in again.outcomes] == ["skipped"] * 3
 
 

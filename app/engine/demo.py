@@ -203,12 +203,13 @@ def demo_stroke_set():
     return StrokeSet(strokes)
 
 
-def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
+def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None, **export_options) -> dict:
     """The whole pipeline on the built-in demo, headless (SPEC §12 `wrinkles demo`).
 
     Example face → statistics (`library.h5#demo-example`, Fig. 7 view); demo head → face maps
     (`face.h5`); the demo sketch (`demo.strokes.json`) → synthesis → normal maps, heights,
     displaced mesh and `report.json`; `preview.png` shows the head before and after.
+    `export_options` (margin, subdivide) go to `pipeline.apply_strokes`.
     """
     from app.engine import imagefiles, previews, profiles
     from app.engine.atomic import atomic_write_text
@@ -249,7 +250,7 @@ def run_demo(out_dir: Path, size: int = cv.DEFAULT_SIZE, progress=None) -> dict:
     save_stroke_set(sketch, out_dir / "demo.strokes.json")
 
     say(0.5, "synthesis and exports")
-    report = apply_strokes(face, stats, sketch, out_dir, gain=1.0,
+    report = apply_strokes(face, stats, sketch, out_dir, gain=1.0, **export_options,
                            inputs={"face": "built-in demo head", "strokes": "demo.strokes.json",
                                    "statistics": f"h5:{out_dir / 'library.h5'}#{DEMO_ENTRY}"})
     from app.engine.imagefiles import read_image

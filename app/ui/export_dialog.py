@@ -1,6 +1,7 @@
 """The export dialog (SPEC §7, issue 8 item 5): the current normal map (16-bit PNG or float EXR,
 OpenGL or DirectX green), a displacement (`full` or `delta`, method lsq/dm11/fft; EXR or PNG +
-sidecar) and the displaced mesh (OBJ/PLY/GLB), written atomically by a worker with progress."""
+sidecar) and the displaced mesh (OBJ/PLY/GLB, subdivided none/to texel density/K times), with
+the maps' UV islands padded by a margin, written atomically by a worker with progress."""
 
 from __future__ import annotations
 
@@ -18,11 +19,12 @@ from PySide6.QtWidgets import (
     QHBoxLayout,
     QLineEdit,
     QPushButton,
+    QSpinBox,
     QVBoxLayout,
     QWidget,
 )
 
-from app.engine import export, height
+from app.engine import conventions, export, height
 from app.ui.job_bar import JobBar
 
 Say = Callable[[float, str], None]
@@ -60,6 +62,16 @@ class ExportDialog(QDialog):
         self.mesh.setChecked(session.face.mesh is not None)
         self.mesh.setEnabled(session.face.mesh is not None)
         self.mesh_format = _combo(export.MESH_FORMATS)
+        self.subdivide = _combo(("texel", "none", "1", "2", "3"))
+        self.subdivide.setToolTip("Split the mesh's triangles where the displacement varies: to one texel of the "
+                                  "map (texel), not at all (none), or that many times")
+        self.margin = QSpinBox()
+        self.margin.setRange(0, 1024)
+        self.margin.setValue(conventions.margin_px(session.face.size))
+        self.margin.setSuffix(" px")
+        self.margin.setToolTip("Pad each UV island of the maps outwards by this many texels (their edge values; "
+                               f"the flat normal beyond): {conventions.DEFAULT_MARGIN_PX} at N = "
+                               f"{conventions.REFERENCE_SIZE}, scaled with N")
         browse = QPushButton("…")
         browse.setMaximumWidth(32)
         browse.clicked.connect(self._browse)
@@ -71,7 +83,8 @@ class ExportDialog(QDialog):
         form.addRow("Name", self.base)
         form.addRow(self.normal, self._row(self.normal_format, self.convention))
         form.addRow(self.height, self._row(self.height_kind, self.method, self.height_format))
-        form.addRow(self.mesh, self.mesh_format)
+        form.addRow(self.mesh, self._row(self.mesh_format, self.subdivide))
+        form.addRow("Margin", self.margin)
         self.bar = JobBar("Export")
         self.bar.error.connect(self.error)
         self.export_button = QPushButton("Export")
@@ -109,13 +122,14 @@ class ExportDialog(QDialog):
         normal = (self.normal_format.currentText(), self.convention.currentText()) if self.normal.isChecked() else None
         kind, method, fmt = self.height_kind.currentText(), self.method.currentText(), self.height_format.currentText()
         want_height = self.height.isChecked()
-        mesh_format = self.mesh_format.currentText()
+        mesh_format, subdivide, margin = self.mesh_format.currentText(), self.subdivide.currentText(), self.margin.value()
 
         def work(say: Say) -> list[Path]:
             written: list[Path] = []
             if normal is not None:
                 say(0.05, "normal map")
-                written.append(export.write_normal_map(folder / f"{base}_normal.{normal[0]}", output, mask, normal[1]))
+                written.append(export.write_normal_map(folder / f"{base}_normal.{normal[0]}", output, mask, normal[1],
+                                                       margin))
             if want_height or mesh is not None:
                 say(0.2, f"height ({kind}, {method})")
                 h = (height.delta_height(output, original, mask, texel, method) if kind == "delta"
@@ -123,10 +137,11 @@ class ExportDialog(QDialog):
                 if want_height:
                     say(0.6, "writing height")
                     written += export.write_height(folder / f"{base}_height_{kind}.{fmt}", h, units, mask,
-                                                   {"method": method, "output": kind})
+                                                   {"method": method, "output": kind}, margin)
                 if mesh is not None:
                     say(0.7, "displaced mesh")
-                    moved = export.displaced_mesh(mesh.vertices, mesh.faces, mesh.uv, mesh.vertex_normals, h)
+                    moved = export.displaced_mesh(mesh.vertices, mesh.faces, mesh.uv, mesh.vertex_normals, h,
+                                                  subdivide=subdivide, mask=mask)
                     say(0.85, f"writing {mesh_format.upper()}")
                     written += export.write_mesh(folder / f"{base}_displaced.{mesh_format}", moved, mesh_format)
             say(1.0, f"wrote {len(written)} file(s)")

@@ -71,7 +71,7 @@ class ExtractionPanel(QWidget):
         super().__init__(parent)
         self.library = library
         self.open_face: Callable[[dict], bool] | None = None  # the window's: draw on a face reference
-        self.face_form = FaceSourceForm(size=512)
+        self.face_form = FaceSourceForm(size=cv.DEFAULT_SIZE)
         f = self.face_form
         self.source, self.kind, self.strength, self.size = f.source, f.kind, f.strength, f.size
         self.landmarks, self.texture, self.uv_mode, self.flip_v, self.mesh_row = (

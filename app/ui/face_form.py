@@ -27,7 +27,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.engine import facemaps
+from app.engine import conventions, facemaps
 
 KINDS = ("Normal map", "Displacement image", "Mesh", "Photo (approximate)")
 NORMAL_MAP, DISPLACEMENT, MESH, PHOTO = KINDS
@@ -53,7 +53,7 @@ class FaceSourceForm(QWidget):
 
     changed = Signal()
 
-    def __init__(self, size: int = 512, sizes: tuple[int, ...] = SIZES, parent: QWidget | None = None) -> None:
+    def __init__(self, size: int = conventions.DEFAULT_SIZE, sizes: tuple[int, ...] = SIZES, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.source = QLineEdit()
         self.source.setPlaceholderText("normal map, displacement image, mesh, photo or face-maps file")
@@ -61,7 +61,7 @@ class FaceSourceForm(QWidget):
         self.kind.addItems(list(KINDS))
         self.strength = QDoubleSpinBox()
         self.strength.setRange(0.01, 1000.0)
-        self.strength.setValue(8.0)
+        self.strength.setValue(conventions.DEFAULT_STRENGTH_PX)
         self.strength.setSuffix(" px")
         self.strength.setToolTip("Displacement image or grey mesh texture: height in pixels of the full grey range")
         self.size = QComboBox()
@@ -175,7 +175,7 @@ class OpenFaceDialog(QDialog):
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.setWindowTitle("Open face")
-        self.form = FaceSourceForm(size=1024, parent=self)
+        self.form = FaceSourceForm(size=conventions.DEFAULT_SIZE, parent=self)
         self.message = QLabel("")
         self.message.setStyleSheet("color: #f0b050;")
         self.message.setWordWrap(True)

@@ -18,9 +18,10 @@ import numpy as np
 from PySide6.QtCore import QObject, QStandardPaths, QThread, Signal
 
 from app import __version__
+from app.engine import conventions
 
 DEMO = "demo"
-DEMO_SIZE = 1024
+DEMO_SIZE = conventions.DEFAULT_SIZE
 
 
 @dataclasses.dataclass

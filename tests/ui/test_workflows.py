@@ -142,9 +142,11 @@ def test_export_dialog_writes_files_that_read_back(qtbot, window, tmp_path):
     window.session.replace_all(list(demo.demo_stroke_set().strokes), "demo strokes")
     dialog = window.open_export()
     dialog.folder.setText(str(tmp_path))
-    cases = [("png", "opengl", "delta", "lsq", "exr", "obj"), ("exr", "directx", "full", "dm11", "png", "glb")]
+    cases = [("png", "opengl", "delta", "lsq", "exr", "obj", "texel"),
+             ("exr", "directx", "full", "dm11", "png", "glb", "none")]
     try:
-        for normal_fmt, convention, kind, method, height_fmt, mesh_fmt in cases:
+        for normal_fmt, convention, kind, method, height_fmt, mesh_fmt, subdivide in cases:
+            dialog.subdivide.setCurrentText(subdivide)
             dialog.base.setText(f"out_{method}")
             dialog.normal_format.setCurrentText(normal_fmt)
             dialog.convention.setCurrentText(convention)
@@ -163,7 +165,8 @@ def test_export_dialog_writes_files_that_read_back(qtbot, window, tmp_path):
             heights, _info = export.read_height(tmp_path / f"out_{method}_height_{kind}.{height_fmt}")
             assert heights.shape == (window.session.size, window.session.size) and np.ptp(heights) > 0
             mesh = trimesh.load(tmp_path / f"out_{method}_displaced.{mesh_fmt}", force="mesh")
-            assert len(mesh.vertices) == len(window.session.face.mesh.vertices)
+            source = len(window.session.face.mesh.vertices)
+            assert len(mesh.vertices) > source if subdivide == "texel" else len(mesh.vertices) == source
         assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
     finally:
         dialog.close()
