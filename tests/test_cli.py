@@ -1,4 +1,5 @@
-"""The `wrinkles` command line (SPEC §12): extract, stats list/show, demo, and bad input."""
+"""The `wrinkles` command line (SPEC §12): extract, stats list/show, demo, apply (margin,
+subdivision, report), the shared defaults, and bad input."""
 
 import hashlib
 import json
@@ -35,7 +36,8 @@ def _digest(path):
 def test_extract_list_show(example_files, tmp_path, capsys):
     folder, _ = example_files
     lib = tmp_path / "lib.h5"
-    assert cli.main(["extract", str(folder / "face_normal.png"), "-s", f"h5:{lib}", "-n", "demo", "-q"]) == 0
+    assert cli.main(["extract", str(folder / "face_normal.png"), "-s", f"h5:{lib}", "-n", "demo", "-q",
+                     "--size", str(SIZE)]) == 0
     assert "demo" in capsys.readouterr().out
     stats = HDF5Store(lib).get("demo")
     assert stats.resolution == SIZE and stats.lines.sum() > 1000
@@ -56,7 +58,8 @@ def test_entries_of_an_older_library_are_listed_outdated_and_refused(example_fil
 
     folder, _ = example_files
     lib = tmp_path / "lib.h5"
-    assert cli.main(["extract", str(folder / "face_normal.png"), "-s", f"h5:{lib}", "-n", "old", "-q"]) == 0
+    assert cli.main(["extract", str(folder / "face_normal.png"), "-s", f"h5:{lib}", "-n", "old", "-q",
+                     "--size", str(SIZE)]) == 0
     with h5py.File(lib, "a") as f:
         f.attrs["version"] = 1
         del f["entries/old/noise_floor"]
@@ -72,8 +75,9 @@ def test_extract_displacement_matches_normal_map_statistics(example_files, tmp_p
     folder, strength = example_files
     lib = tmp_path / "lib.h5"
     assert cli.main(["extract", str(folder / "face_height.png"), "-s", str(lib), "-n", "h",
-                     "--displacement", str(strength), "-q"]) == 0
-    assert cli.main(["extract", str(folder / "face_normal.png"), "-s", str(lib), "-n", "n", "-q"]) == 0
+                     "--displacement", str(strength), "-q", "--size", str(SIZE)]) == 0
+    assert cli.main(["extract", str(folder / "face_normal.png"), "-s", str(lib), "-n", "n", "-q",
+                     "--size", str(SIZE)]) == 0
     store = HDF5Store(lib)
     a, b = store.get("h"), store.get("n")
     assert a.params["displacement_strength_px"] == pytest.approx(strength)
@@ -87,9 +91,45 @@ def test_extract_with_landmarks_places_the_template(example_files, tmp_path):
     lib = tmp_path / "lib.h5"
     marks = REPO / "tests" / "data" / "leeperrysmith_uv_landmarks.json"
     assert cli.main(["extract", str(folder / "face_normal.png"), "-s", str(lib), "-n", "lm",
-                     "--landmarks", str(marks), "-q"]) == 0
+                     "--landmarks", str(marks), "-q", "--size", str(SIZE)]) == 0
     placement = np.array(HDF5Store(lib).get("lm").params["placement"])
     assert placement.shape == (11 * 13, 2)
+
+
+def test_extract_resamples_images_to_the_default_size_and_keeps_face_maps(example_files, demo_assets, tmp_path,
+                                                                         monkeypatch):
+    """Images (like meshes and photos) are read at `conventions.DEFAULT_SIZE` unless --size says
+    otherwise; a face-maps file keeps its own size."""
+    from app.engine import conventions, facemaps
+
+    folder, _ = example_files
+    asked = []
+
+    def stop_after_asking(source, landmarks=None, **options):
+        asked.append(options["size"])
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(facemaps, "load_face", stop_after_asking)
+    for source, extra in ((folder / "face_normal.png", []), (demo_assets / "face.h5", []),
+                          (folder / "face_normal.png", ["--size", "128"])):
+        assert cli.main(["extract", str(source), "-s", str(tmp_path / "l.h5"), "-n", "x", "-q", *extra]) == 2
+    assert asked == [conventions.DEFAULT_SIZE, None, 128]
+    assert f"default {conventions.DEFAULT_SIZE} for meshes, photos and images" in " ".join(
+        cli.build_parser()._subparsers._group_actions[0].choices["extract"].format_help().split())
+
+
+def test_dialogs_and_cli_share_the_defaults():
+    from app.engine import conventions
+
+    parser = cli.build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    assert commands["maps"].get_default("size") == commands["demo"].get_default("size") == conventions.DEFAULT_SIZE
+    for name in ("apply", "demo"):
+        assert commands[name].get_default("subdivide") == "texel" and commands[name].get_default("margin") is None
+    assert conventions.margin_px(1024) == conventions.DEFAULT_MARGIN_PX == 16 and conventions.margin_px(2048) == 32
+    guide = (REPO / "docs" / "user-guide.md").read_text(encoding="utf-8")
+    assert f"--displacement {conventions.DEFAULT_STRENGTH_PX:g}" in guide
+    assert f"{conventions.DEFAULT_MARGIN_PX} texels" in guide and f"{conventions.DEFAULT_SIZE}" in guide
 
 
 @pytest.mark.parametrize("args, fragment", [
@@ -138,6 +178,8 @@ def test_demo_writes_every_output(tmp_path):
         assert (out / name).is_file(), name
     assert report["extraction"]["traced_lines"] > 1000
     assert report["counts"]["strokes"] == 8 and report["counts"]["texels_changed"] > 1000
+    assert report["parameters"]["margin_px"] == 4 and report["parameters"]["subdivide"] == "texel"
+    assert report["counts"]["mesh_triangles"] > report["counts"]["source_triangles"]
     normals = imagefiles.read_image(out / "normal.png")
     assert normals.shape == (256, 256, 3)
     mesh = trimesh.load(out / "displaced.obj", force="mesh", process=False)
@@ -179,6 +221,40 @@ def test_apply_writes_normal_height_mesh_and_report(demo_assets, tmp_path):
     ours = imagefiles.read_image(out / "normal.exr")
     theirs = imagefiles.read_image(demo_assets / "normal.exr")
     assert np.abs(ours - theirs).max() > 1e-3, "a different gain gives a different map"
+    assert report["parameters"]["margin_px"] == 4 and report["parameters"]["subdivide"] == "texel"
+    counts = report["counts"]
+    assert counts["mesh_triangles"] > counts["source_triangles"] and counts["subdivision_levels"] >= 1
+
+
+def test_apply_margin_and_subdivide_options(demo_assets, tmp_path):
+    import trimesh
+
+    from app.engine import export, facemaps, normalmaps
+
+    face = facemaps.load_facemaps(demo_assets / "face.h5")
+    cut = tmp_path / "cut.h5"
+    face.mask[:, :40] = False                                  # an island border the padding must cover
+    facemaps.save_facemaps(face, cut)
+    out = tmp_path / "applied"
+    args = ["apply", str(cut), "--stats", f"{demo_assets / 'library.h5'}#{demo.DEMO_ENTRY}",
+            "--strokes", str(demo_assets / "demo.strokes.json"), "-o", str(out), "-q", "--gain", "12",
+            "--margin", "6", "--subdivide", "none"]
+    assert cli.main(args) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["parameters"]["margin_px"] == 6 and report["parameters"]["subdivide"] == "none"
+    assert report["counts"]["mesh_triangles"] == report["counts"]["source_triangles"] == len(face.mesh.faces)
+    stored = imagefiles.read_image(out / "normal.png")
+    assert not (stored == 0.0).all(axis=-1).any()
+    assert np.allclose(stored[:, 40 - 6], stored[:, 40], atol=1e-4)          # padded from the edge
+    assert np.allclose(stored[:, : 40 - 7], (0.5, 0.5, 1.0), atol=1e-4)      # flat beyond the margin
+    assert np.array_equal(normalmaps.load_normal_map(out / "normal.png")[1], face.mask)
+    delta, _ = export.read_height(out / "height_delta.exr")
+    assert np.all(delta[:, : 40 - 7] == 0.0)
+    mesh = trimesh.load(out / "displaced.obj", process=False)
+    assert len(mesh.faces) == len(face.mesh.faces)
+    assert cli.main(args[:-2] + ["--subdivide", "2", "-o", str(tmp_path / "twice")]) == 0
+    twice = json.loads((tmp_path / "twice" / "report.json").read_text())["counts"]
+    assert twice["subdivision_levels"] == 2 and twice["mesh_triangles"] > twice["source_triangles"]
 
 
 def test_apply_bad_input_changes_nothing(demo_assets, tmp_path, capsys):
