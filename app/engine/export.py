@@ -308,7 +308,7 @@ def displaced_mesh(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, vert
     shared = _per_position_mean(n, pid)[pid]
     length = np.linalg.norm(shared, axis=1, keepdims=True)
     direction = np.where(length > 0.5, shared / np.maximum(length, 1e-12), n)
-    lift = _per_position_mean(sample_height(h, t)[:, None], pid)[pid, 0]
+    lift = _strongest_per_position(sample_height(h, t), pid)[pid]
     moved = v + lift[:, None] * direction
     info["triangles"] = int(len(f))
     material = trimesh.visual.material.SimpleMaterial(name="wrinkles")
@@ -404,12 +404,7 @@ def subdivide_mesh(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, norm
         if not marked.any():
             break
         longest = np.argmax(np.linalg.norm(v[ends] - v[starts], axis=-1), axis=1)
-        longest_edge = edge_of[np.arange(len(f)), longest]
-        while True:
-            grow = marked[edge_of].any(axis=1) & ~marked[longest_edge]
-            if not grow.any():
-                break
-            marked[longest_edge[grow]] = True
+        _close_on_longest_edges(marked, edge_of, edge_of[np.arange(len(f)), longest])
         split = marked[edge_of]
         if len(f) + int(split.sum()) > max_triangles:
             capped = True
@@ -417,6 +412,23 @@ def subdivide_mesh(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, norm
         v, f, t, n, pid, count = _split(v, f, t, n, pid, count, split, longest)
         done += 1
     return v, f, t, n, pid, done, capped
+
+
+def _close_on_longest_edges(marked: np.ndarray, edge_of: np.ndarray, longest_edge: np.ndarray) -> None:
+    """Mark (in place) the longest edge of every face that has a marked edge, until no face is
+    left with a marked edge but an unmarked longest one; only faces next to newly marked edges
+    are looked at again."""
+    flat = edge_of.ravel()
+    order = np.argsort(flat, kind="stable")
+    bounds = np.searchsorted(flat[order], np.arange(len(marked) + 1))
+    fresh = np.flatnonzero(marked)
+    while len(fresh):
+        counts = bounds[fresh + 1] - bounds[fresh]
+        offsets = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+        faces = np.unique(order[np.repeat(bounds[fresh], counts) + offsets] // 3)
+        grow = longest_edge[faces][~marked[longest_edge[faces]]]
+        fresh = np.unique(grow)
+        marked[fresh] = True
 
 
 def _touches(table: np.ndarray, uv: np.ndarray, faces: np.ndarray, size: int) -> np.ndarray:
@@ -485,6 +497,17 @@ def _weld(vertices: np.ndarray) -> tuple[np.ndarray, int]:
     _, pid = np.unique(vertices, axis=0, return_inverse=True)
     pid = pid.ravel()
     return pid, int(pid.max()) + 1 if len(pid) else 0
+
+
+def _strongest_per_position(values: np.ndarray, pid: np.ndarray) -> np.ndarray:
+    """Per position id, the value of largest magnitude among its vertices: on a UV seam the side
+    whose map holds the detail (the other island's texels may not know of a stroke)."""
+    order = np.lexsort((-np.abs(values), pid))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = pid[order[1:]] != pid[order[:-1]]
+    out = np.zeros(int(pid.max()) + 1)
+    out[pid[order[first]]] = values[order[first]]
+    return out
 
 
 def _per_position_mean(values: np.ndarray, pid: np.ndarray, count: int | None = None) -> np.ndarray:

@@ -143,15 +143,25 @@ def delta_height(output_normals: np.ndarray, input_normals: np.ndarray, mask: np
         raise ValueError(f"output and input normal maps differ in size: {np.shape(output_normals)} and "
                          f"{np.shape(input_normals)}")
     m = _mask(mask, np.shape(output_normals)[:2])
-    gx, gy = slopes(relative_normals(output_normals, input_normals), texel_size, m)
     if method not in METHODS:
         raise ValueError(f"unknown height method {method!r}; expected one of {', '.join(METHODS)}")
     if not m.any():
         raise ValueError("the mask has no valid texels")
-    difference = np.abs(np.asarray(output_normals, dtype=np.float64) - np.asarray(input_normals, dtype=np.float64))
-    changed = m & (difference.max(axis=-1) > CHANGE_TOLERANCE)
+    out, base = np.asarray(output_normals), np.asarray(input_normals)
+    if out.ndim != 3 or out.shape[2] != 3:
+        raise ValueError(f"normals must be (H, W, 3), not {out.shape}")
+    if not (np.isfinite(out).all() and np.isfinite(base).all()):
+        raise ValueError("normals have NaN or infinite values")
+    changed = m & (np.abs(out - base).max(axis=-1) > CHANGE_TOLERANCE)
     if not changed.any():
         return np.zeros(m.shape, dtype=np.float32)
+    ell = _texel_size(texel_size, m.shape)
+    turned = relative_normals(out[changed], base[changed])
+    nz = np.maximum(turned[:, 2], MIN_NZ)
+    gx, gy = np.zeros(m.shape), np.zeros(m.shape)
+    scale = ell[changed] if np.ndim(ell) else ell
+    gx[changed] = -scale * turned[:, 0] / nz
+    gy[changed] = -scale * turned[:, 1] / nz
     if method == "fft":
         return frankot_chellappa(gx, gy, m)
     if method == "dm11":
@@ -301,7 +311,15 @@ def local_lsq(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, changed: np.ndar
     piece that meets no other mask texel (a whole UV island) has nothing to be zero against
     and gets zero mean instead.
     """
-    window = mask & (ndimage.distance_transform_edt(~changed) <= margin)
+    window = np.zeros(mask.shape, dtype=bool)
+    rows, cols = np.nonzero(changed)
+    if len(rows) == 0:
+        return np.zeros(mask.shape, dtype=np.float32)
+    reach = int(np.ceil(margin))
+    r0, r1 = max(int(rows.min()) - reach, 0), min(int(rows.max()) + reach + 1, mask.shape[0])
+    c0, c1 = max(int(cols.min()) - reach, 0), min(int(cols.max()) + reach + 1, mask.shape[1])
+    near = ndimage.distance_transform_edt(~changed[r0:r1, c0:c1]) <= margin
+    window[r0:r1, c0:c1] = mask[r0:r1, c0:c1] & near
     labels, count = ndimage.label(window)
     height = np.zeros(mask.shape)
     rows, cols = mask.shape
@@ -331,14 +349,14 @@ def _dirichlet_solve(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, piece: np
     target = tol * float(np.sqrt(np.sum(rhs * rhs)))
     if target == 0.0:
         return x
-    lam = _dirichlet_eigenvalues((inner[0].stop - inner[0].start, inner[1].stop - inner[1].start))
+    lam = _dirichlet_eigenvalues((inner[0].stop - inner[0].start, inner[1].stop - inner[1].start)).astype(np.float32)
     r = rhs.copy()
     p = np.zeros_like(rhs)
     ap = np.empty_like(rhs)
     z = np.zeros_like(rhs)
     rz_old = 0.0
     for _ in range(max_iter):
-        spectrum = sfft.dstn(r[inner], type=1, norm="ortho", workers=_WORKERS)
+        spectrum = sfft.dstn(r[inner].astype(np.float32), type=1, norm="ortho", workers=_WORKERS)
         spectrum /= lam
         z[inner] = sfft.idstn(spectrum, type=1, norm="ortho", workers=_WORKERS, overwrite_x=True)
         z *= piece
