@@ -550,7 +550,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", required=True, metavar="STORE#NAME", help="statistics entry")
     p.add_argument("--strokes", required=True, metavar="S.json", help="stroke set (*.strokes.json)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the outputs")
-    p.add_argument("--size", type=_positive_size, default=None, help=f"map size N for meshes (default {conventions.DEFAULT_SIZE})")
+    p.add_argument("--size", type=_positive_size, default=None,
+                   help=f"map size N for meshes (default {conventions.DEFAULT_SIZE})")
     p.add_argument("--landmarks", metavar="L.json", help="landmarks of FACE (3D for meshes, [u, v] for images)")
     p.add_argument("--flip-green", action="store_true", help="FACE's normal map is DirectX (−Y)")
     _add_synthesis_options(p)
@@ -576,7 +577,8 @@ def build_parser() -> argparse.ArgumentParser:
     which.add_argument("--recipe", metavar="R.json", help="statistics recipe (JSON), evaluated once per worker")
     p.add_argument("--strokes", required=True, metavar="S.json", help="stroke set (*.strokes.json)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for one sub-folder per face")
-    p.add_argument("--size", type=_positive_size, default=None, help=f"map size N for meshes (default {conventions.DEFAULT_SIZE})")
+    p.add_argument("--size", type=_positive_size, default=None,
+                   help=f"map size N for meshes (default {conventions.DEFAULT_SIZE})")
     p.add_argument("--landmarks-dir", metavar="DIR", help="landmarks of each FACE as DIR/<stem>.json or "
                    "DIR/<stem>.landmarks.json (default: <stem>.landmarks.json beside it)")
     p.add_argument("--flip-green", action="store_true", help="the faces' normal maps are DirectX (−Y)")

@@ -164,7 +164,8 @@ def write_height(path: str | os.PathLike, height: np.ndarray, units: str = "px",
     h = _check_height(height)
     if ext == "exr":
         if mask is not None:
-            h = pad_islands(np.where(_check_mask(mask, h.shape), h, 0.0), mask, margin_texels(margin, max(h.shape)), fill=0.0)
+            inside = _check_mask(mask, h.shape)
+            h = pad_islands(np.where(inside, h, 0.0), inside, margin_texels(margin, max(h.shape)), fill=0.0)
         return [write_height_exr(path, h, units, header)]
     return write_height_png(path, h, units, mask, header, margin)
 
@@ -357,7 +358,8 @@ def subdivision_levels(subdivide: str | int) -> int | None:
         if not text.isdigit():
             raise ValueError(f"subdivide must be none, texel or a number of levels, not {subdivide!r}")
         subdivide = int(text)
-    if isinstance(subdivide, bool) or not isinstance(subdivide, (int, np.integer)) or not 0 <= subdivide <= MAX_SUBDIVISION_LEVELS:
+    whole = isinstance(subdivide, (int, np.integer)) and not isinstance(subdivide, bool)
+    if not whole or not 0 <= subdivide <= MAX_SUBDIVISION_LEVELS:
         raise ValueError(f"subdivide levels must be a whole number 0..{MAX_SUBDIVISION_LEVELS}, not {subdivide!r}")
     return int(subdivide)
 
@@ -457,7 +459,8 @@ def _split(v, f, t, n, pid, count, split, longest):
     a, b = np.minimum(pid[i], pid[j]), np.maximum(pid[i], pid[j])
     pa, pb, na, nb = position_of[a], position_of[b], normal_of[a], normal_of[b]
     q = (pa + pb) * 0.5
-    phong = q - 0.5 * (np.einsum("ij,ij->i", q - pa, na)[:, None] * na + np.einsum("ij,ij->i", q - pb, nb)[:, None] * nb)
+    phong = q - 0.5 * (np.einsum("ij,ij->i", q - pa, na)[:, None] * na
+                       + np.einsum("ij,ij->i", q - pb, nb)[:, None] * nb)
     new_v = q + PHONG_SHAPE * (phong - q)
     summed = n[i] + n[j]
     length = np.linalg.norm(summed, axis=1, keepdims=True)

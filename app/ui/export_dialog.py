@@ -122,7 +122,8 @@ class ExportDialog(QDialog):
         normal = (self.normal_format.currentText(), self.convention.currentText()) if self.normal.isChecked() else None
         kind, method, fmt = self.height_kind.currentText(), self.method.currentText(), self.height_format.currentText()
         want_height = self.height.isChecked()
-        mesh_format, subdivide, margin = self.mesh_format.currentText(), self.subdivide.currentText(), self.margin.value()
+        mesh_format, subdivide = self.mesh_format.currentText(), self.subdivide.currentText()
+        margin = self.margin.value()
 
         def work(say: Say) -> list[Path]:
             written: list[Path] = []
