@@ -259,7 +259,7 @@ def test_texel_subdivision_where_the_height_varies_without_t_junctions():
     varying = export.varying_texels(hmap)
     touches = export._touches(np.pad(np.cumsum(np.cumsum(varying, 0), 1), ((1, 0), (1, 0))), fine.visual.uv,
                               fine.faces, size)
-    assert touches.any() and longest[touches].max() <= 1.0    # texel density where it varies
+    assert touches.any() and longest[touches].max() <= export.TEXEL_EDGE    # texel density where it varies
     far = fine.visual.uv[fine.faces].mean(axis=1)
     assert longest[(far[:, 0] > 0.75) & (far[:, 1] < 0.25)].min() > 10.0   # untouched far away
     edges, uses = _edge_use(fine.faces)

@@ -48,6 +48,9 @@ HEIGHT_PNG_FORMULA = "h = (png / 65535 - 0.5) * scale + midpoint"
 MAX_SUBDIVIDED_TRIANGLES = 1 << 21
 """Subdivision stops before the mesh would have more triangles than this."""
 MAX_SUBDIVISION_LEVELS = 16
+TEXEL_EDGE = 2.0 ** 0.5
+"""Longest UV edge (in texels) of a triangle at texel density: a texel's diagonal, about one
+vertex per texel, as a grid mesh of the map would have."""
 PHONG_SHAPE = 0.75
 """Shape factor of the Phong-style midpoints (Boubekeur & Alexa 2008): 0 is flat, 1 the full
 projection onto the corners' tangent planes."""
@@ -286,7 +289,7 @@ def displaced_mesh(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, vert
     """A `trimesh.Trimesh` with every vertex moved by `h(uv) · n̂` (heights in mesh units).
 
     `subdivide` (see `subdivide_mesh`): "texel" splits the triangles where the height varies
-    until their UV edges are at most one texel of a `size` map (default: the height map's
+    until their UV edges are at most a texel's diagonal of a `size` map (default: the height map's
     side), a whole number k splits them k times, "none" keeps the source's triangles; never
     beyond `max_triangles`. With a `mask`, heights are read with the islands padded
     (`MESH_PAD_TEXELS`), so vertices on an island's border are not pulled towards 0. The
@@ -377,8 +380,8 @@ def subdivide_mesh(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, norm
                    max_triangles: int = MAX_SUBDIVIDED_TRIANGLES):
     """Split the triangles whose UV box touches a `varying` texel, level by level.
 
-    Each level marks the edges to split — with `levels` None those longer than one texel of a
-    size-`size` map, else all of them — on the triangles that touch varying texels; every
+    Each level marks the edges to split — with `levels` None those longer than `TEXEL_EDGE`
+    texels of a size-`size` map, else all of them — on the triangles that touch varying texels; every
     triangle with a marked edge also gets its longest edge marked (longest-edge bisection, so
     triangles stay well shaped), and is split into 2, 3 or 4 so no edge is left with a vertex
     in its middle (no T-junctions, no cracks). Edges are matched by their end positions, so
@@ -400,7 +403,7 @@ def subdivide_mesh(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, norm
         edge_of = edge_of.reshape(-1, 3)
         want = np.repeat(_touches(table, t, f, size)[:, None], 3, axis=1)
         if levels is None:
-            want &= np.linalg.norm(t[ends] - t[starts], axis=-1) * size > 1.0
+            want &= np.linalg.norm(t[ends] - t[starts], axis=-1) * size > TEXEL_EDGE
         marked = np.zeros(len(edges), dtype=bool)
         marked[edge_of[want]] = True
         if not marked.any():
