@@ -64,8 +64,8 @@ def _add_export_options(p: argparse.ArgumentParser, mesh: bool = True) -> None:
                    f"{conventions.DEFAULT_MARGIN_PX} at N = {conventions.REFERENCE_SIZE}, scaled with N)")
     if mesh:
         p.add_argument("--subdivide", type=_subdivide, default="texel", metavar="none|texel|K",
-                       help="displaced mesh: split its triangles where the height varies to one texel of the map "
-                       "(texel, default), K times, or not at all (none); never beyond a cap of about two million "
+                       help="displaced mesh: split its triangles where the height varies to about one vertex "
+                       "per texel (texel, default), K times, or not at all (none); never beyond a cap of about two million "
                        "triangles (report.json says where it stopped)")
 
 

@@ -63,8 +63,8 @@ class ExportDialog(QDialog):
         self.mesh.setEnabled(session.face.mesh is not None)
         self.mesh_format = _combo(export.MESH_FORMATS)
         self.subdivide = _combo(("texel", "none", "1", "2", "3"))
-        self.subdivide.setToolTip("Split the mesh's triangles where the displacement varies: to one texel of the "
-                                  "map (texel), not at all (none), or that many times")
+        self.subdivide.setToolTip("Split the mesh's triangles where the displacement varies: to about one vertex "
+                                  "per texel of the map (texel), not at all (none), or that many times")
         self.margin = QSpinBox()
         self.margin.setRange(0, 1024)
         self.margin.setValue(conventions.margin_px(session.face.size))
