@@ -6,8 +6,10 @@ under a grazing light, beside the normal-mapped head it should match.
     python docs/make_export_figures.py
 
 Columns: the head shaded with the synthesized normal map (the target); the mesh as exported
-before (the source's 9 279 vertices, displaced by the global `delta` solve); the mesh as
-exported now (subdivided to texel density where the height varies, local `delta`). The
+before (the source's 9 279 vertices displaced by the global `delta` solve; its files had no
+normals, so it is shaded with smooth normals of its geometry, as a renderer would); the mesh
+as exported now (subdivided to texel density where the height varies, local `delta`), shaded
+with the normals in its file; and the same with smooth normals of its geometry alone. The
 statistics are extracted from Grace Hopper's photo and drawn at gain 1, as in
 docs/make_wrinkle_figures.py, at the default map size N = 1024.
 """
@@ -98,11 +100,11 @@ def main() -> Path:
         for name, mesh in meshes.items():
             path = Path(tmp) / f"{name}.obj"
             export.write_mesh(path, mesh)
-            loaded[name] = _reloaded(path, own_normals=True)
+            loaded[name] = _reloaded(path, own_normals=name == "now")
             if name == "now":
                 loaded["geometry"] = _reloaded(path, own_normals=False)
-    titles = {"before": f"exported before, {len(meshes['before'].faces):,} triangles",
-              "now": f"exported now, {len(meshes['now'].faces):,} triangles",
+    titles = {"before": f"exported before, {len(meshes['before'].faces):,} triangles, no normals",
+              "now": f"exported now, {len(meshes['now'].faces):,} triangles, its normals",
               "geometry": "now, normals of its geometry alone"}
     views = [("whole head", dict(zoom=1.0)), ("forehead", dict(zoom=2.6, pan=(0.0, 0.33))),
              ("crow's feet", dict(zoom=4.0, pan=(-0.3, 0.03))), ("nasolabial", dict(zoom=3.2, pan=(-0.1, -0.2)))]
