@@ -35,7 +35,9 @@ box (a window the mask fills is solved in one step). A zero border is exact for 
 whose slopes integrate to zero across it, which a wrinkle's odd cross-section does; the
 global solve instead spreads every non-integrable residue over the whole face and shifts it
 by the change's mean. `dm11` deltas are local by construction (rays of `length`); only the
-`fft` reference stays global.
+`fft` reference stays global. The delta's slopes are those of the output normals seen from
+the input ones (`relative_normals`): strokes turn the input normals, and a mesh displaced
+along its own normals feels the turn, not the difference of slopes against the smooth frame.
 """
 
 from __future__ import annotations
