@@ -62,8 +62,8 @@ from app.engine.raster import rasterize
 from stats_library.atomic import file_source
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
-DISPLACEMENT_STRENGTH_AT_1024 = 4.0
-"""Default height of a displacement texture's full grey range, px at N = 1024 (SPEC §11)."""
+DISPLACEMENT_STRENGTH_AT_1024 = conventions.DEFAULT_STRENGTH_PX
+"""Default height of a displacement texture's full grey range, px at N = 1024."""
 PHOTO_SIGMA_AT_1024 = 32.0
 """σ of G_big of the photo height proxy, px at N = 1024."""
 PHOTO_STRENGTH_AT_1024 = 8.0

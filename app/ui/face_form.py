@@ -27,6 +27,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from app.engine import conventions
 from app.engine.faces import guess_image_kind, is_grey_image
 from app.engine.meshes import MESH_SUFFIXES
 
@@ -54,7 +55,7 @@ class FaceSourceForm(QWidget):
 
     changed = Signal()
 
-    def __init__(self, size: int = 512, sizes: tuple[int, ...] = SIZES, parent: QWidget | None = None) -> None:
+    def __init__(self, size: int = conventions.DEFAULT_SIZE, sizes: tuple[int, ...] = SIZES, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.source = QLineEdit()
         self.source.setPlaceholderText("normal map, displacement image, mesh, photo or face-maps file")
@@ -62,7 +63,7 @@ class FaceSourceForm(QWidget):
         self.kind.addItems(list(KINDS))
         self.strength = QDoubleSpinBox()
         self.strength.setRange(0.01, 1000.0)
-        self.strength.setValue(8.0)
+        self.strength.setValue(conventions.DEFAULT_STRENGTH_PX)
         self.strength.setSuffix(" px")
         self.strength.setToolTip("Displacement image or grey mesh texture: height in pixels of the full grey range")
         self.size = QComboBox()
@@ -176,7 +177,7 @@ class OpenFaceDialog(QDialog):
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
         self.setWindowTitle("Open face")
-        self.form = FaceSourceForm(size=1024, parent=self)
+        self.form = FaceSourceForm(size=conventions.DEFAULT_SIZE, parent=self)
         self.message = QLabel("")
         self.message.setStyleSheet("color: #f0b050;")
         self.message.setWordWrap(True)
