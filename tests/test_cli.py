@@ -100,7 +100,7 @@ def test_extract_resamples_images_to_the_default_size_and_keeps_face_maps(exampl
                                                                          monkeypatch):
     """Images (like meshes and photos) are read at `conventions.DEFAULT_SIZE` unless --size says
     otherwise; a face-maps file keeps its own size."""
-    from app.engine import conventions, facemaps
+    from app.engine import conventions, faces
 
     folder, _ = example_files
     asked = []
@@ -109,7 +109,7 @@ def test_extract_resamples_images_to_the_default_size_and_keeps_face_maps(exampl
         asked.append(options["size"])
         raise ValueError("stop here")
 
-    monkeypatch.setattr(facemaps, "load_face", stop_after_asking)
+    monkeypatch.setattr(faces, "load_face", stop_after_asking)
     for source, extra in ((folder / "face_normal.png", []), (demo_assets / "face.h5", []),
                           (folder / "face_normal.png", ["--size", "128"])):
         assert cli.main(["extract", str(source), "-s", str(tmp_path / "l.h5"), "-n", "x", "-q", *extra]) == 2
