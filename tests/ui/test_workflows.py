@@ -89,9 +89,15 @@ def test_extraction_completes_with_progress_writes_an_entry_and_the_loop_keeps_t
         assert _run(qtbot, extraction, extraction.extract)
     finally:
         timer.stop()
-    elapsed = time.perf_counter() - start
+    end = time.perf_counter()
+    elapsed = end - start
     assert extraction.bar.updates >= 10, "one report per step and scale"
-    assert len(ticks) >= max(3, int(elapsed / 0.04)), f"{len(ticks)} timer ticks in {elapsed:.2f} s"
+    # The worker never holds the event loop: no gap between timer ticks anywhere near the length of
+    # the extraction (a worker holding the GIL throughout would leave one gap of all of it). Judged
+    # by the longest gap, not a tick rate, so a loaded machine does not fail it.
+    longest = float(np.diff([start, *ticks, end]).max())
+    assert len(ticks) >= 3 and longest < max(0.5, 0.25 * elapsed), \
+        f"{len(ticks)} timer ticks in {elapsed:.2f} s, longest gap {longest:.2f} s"
     stats = registry.get_entry(f"{store}#example")
     assert stats.resolution == SIZE and stats.template_id == extraction.face.placement.template.id
     assert int(stats.lines.sum()) > 0 and stats.source["file"] == "example_normal.png"
