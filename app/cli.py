@@ -69,11 +69,12 @@ def _add_export_options(p: argparse.ArgumentParser, mesh: bool = True) -> None:
                        "triangles (report.json says where it stopped)")
 
 
-def _load_example(args):
-    """The face given on the command line as `FaceMaps` (§2, §12 FACE/SOURCE arguments)."""
+def _load_example(args, source: str | None = None):
+    """The face given on the command line (`source`, default `args.source`) as `FaceMaps` (§2,
+    §12 FACE/SOURCE arguments)."""
     from app.engine.faces import load_face
 
-    source = Path(args.source)
+    source = Path(args.source if source is None else source)
     if not source.is_file():
         raise UsageError(f"{source}: no such file")
     if args.displacement is not None and args.displacement <= 0:
@@ -82,13 +83,16 @@ def _load_example(args):
     if face.approximate:
         print(f"{source.name}: note: maps from a photo are an APPROXIMATION (normals from shading, "
               "h = -k (I - G*I)); lighting, albedo and glasses leak in", file=sys.stderr)
+    if face.params.get("uv_orientation", {}).get("note"):
+        print(f"{source.name}: note: {face.params['uv_orientation']['note']} "
+              "(--[no-]flip-v, --[no-]flip-u to set it)", file=sys.stderr)
     return face
 
 
 def _load_options(args) -> dict:
     """`load_face`'s keywords from the options of `_add_face_options` and `--size`."""
     return {"size": args.size, "flip_green": args.flip_green, "texture": args.texture, "uv": args.uv,
-            "flip_v": args.flip_v, "displacement": args.displacement, "photo": args.photo}
+            "flip_v": args.flip_v, "flip_u": args.flip_u, "displacement": args.displacement, "photo": args.photo}
 
 
 def _add_face_options(p: argparse.ArgumentParser) -> None:
@@ -101,8 +105,11 @@ def _add_face_options(p: argparse.ArgumentParser) -> None:
                    "normal map, or grey displacement map)")
     p.add_argument("--uv", choices=("own", "ellipsoid"), default=None,
                    help="mesh only: its own UVs (default when it has them) or the fitted ellipsoid")
-    p.add_argument("--flip-v", action="store_true", help="mesh only: the texture's v runs the other way from "
-                   "the mesh file's UVs (e.g. LeePerrySmith.glb with its three.js textures)")
+    p.add_argument("--flip-v", action=argparse.BooleanOptionalAction, default=None,
+                   help="mesh only: read the mesh file's v the other way (--flip-v) or as it is (--no-flip-v) "
+                   "against its texture and [u, v] landmarks; default: found from them and said on stderr")
+    p.add_argument("--flip-u", action=argparse.BooleanOptionalAction, default=None,
+                   help="mesh only: the same for u")
     p.add_argument("--photo", action="store_true", help="SOURCE is a photo (approximate: normals from shading)")
     p.add_argument("--displacement", type=float, metavar="STRENGTH", default=None,
                    help="SOURCE (or --texture) is a height image; STRENGTH = height of the full grey range in "
@@ -384,7 +391,7 @@ def cmd_apply(args) -> int:
     stats = open_store(store_uri).get(name)
     stroke_set = load_stroke_set(args.strokes)
     options = _synthesis_options(args)
-    face = _face(args, args.face, args.landmarks)
+    face = _load_example(args, args.face)
     inputs = {"face": {"file": str(args.face), "sha256": file_sha256(args.face)},
               "strokes": {"file": str(args.strokes), "sha256": file_sha256(args.strokes)},
               "statistics": args.stats}
@@ -553,8 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the outputs")
     p.add_argument("--size", type=_positive_size, default=None,
                    help=f"map size N for meshes (default {conventions.DEFAULT_SIZE})")
-    p.add_argument("--landmarks", metavar="L.json", help="landmarks of FACE (3D for meshes, [u, v] for images)")
-    p.add_argument("--flip-green", action="store_true", help="FACE's normal map is DirectX (−Y)")
+    _add_face_options(p)
     _add_synthesis_options(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=cmd_apply)

@@ -4,11 +4,11 @@ displacement or photo image) into `FaceMaps`; one loader per kind of source.
 - `mesh_maps`: a mesh on its own UVs or over the fitted ellipsoid (paper §4.1), rasterized,
   with its smooth base frame and tangent-space normals.
 - A mesh with a detail texture (tangent-space normal map, or displacement map turned into
-  normals by `height_to_normals`): on its own UVs the texture IS the tangent-space detail and
-  replaces the rasterized normals (the mesh's own tangent frame and the smooth base frame
-  agree up to the smoothing); on the ellipsoid the texture is sampled at each texel's own UV,
-  taken to object space through the mesh's own tangent frame and re-expressed in the
-  ellipsoid base frame.
+  normals by `height_to_normals`): the texture was baked against the mesh's own interpolated
+  shading normal and UV tangents, so it is applied on those (sampled at each texel's own UV)
+  and the result re-expressed in the smooth base frame — on its own UVs and on the ellipsoid
+  alike, so the mesh keeps its shape (nose, lids, lips) under its skin. Which way the own UVs
+  run against the texture and [u, v] landmarks is found by `orientation.find_orientation`.
 - `photo_maps`: the height proxy of a photo (paper §6.2, Fig. 19) — an APPROXIMATION (shading
   is not geometry).
 """
@@ -58,6 +58,7 @@ from app.engine.meshes import (
     vertex_normals,
     vertex_tangents,
 )
+from app.engine.orientation import DETECTION_SIZE, find_orientation, flip_uv
 from app.engine.raster import rasterize
 from stats_library.atomic import file_source
 
@@ -186,28 +187,50 @@ def photo_maps(path: str | os.PathLike, landmarks_uv: Mapping[str, Any] | None, 
 
 
 def mesh_maps(mesh, landmarks: Mapping[str, Any] | None, size: int, uv_mode: str | None = None,
-              texture: str | os.PathLike | None = None, flip_v: bool = False, flip_green: bool = False,
+              texture: str | os.PathLike | None = None, flip_v: bool | None = None, flip_green: bool = False,
               displacement: float | None = None, lambda_max: float = LAMBDA_MAX,
-              phi_max: float = PHI_MAX, source: str = "mesh") -> FaceMaps:
+              phi_max: float = PHI_MAX, source: str = "mesh", *, flip_u: bool | None = None,
+              landmarks_name: str = "the landmarks") -> FaceMaps:
     """Face maps of a mesh on its own UVs (`uv_mode="own"`) or over the fitted ellipsoid
     (`"ellipsoid"`; needs landmarks). Default: own UVs when the mesh has them.
 
     Landmarks are 3D points, or on a mesh with UVs [u, v] in its own UVs. `texture` is a detail
-    texture in the mesh's own UVs (see `load_detail`); `flip_v` flips the own UVs' v to match it.
+    texture in the mesh's own UVs (see `load_detail`), applied on the mesh's own interpolated
+    normal and UV tangents and expressed in the smooth base frame. Which way the own UVs run
+    against the texture and the [u, v] landmarks is found (`orientation.find_orientation`) unless
+    `flip_v` / `flip_u` say it (True: v → 1 − v, u → 1 − u; False: as in the file).
     """
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     normals = vertex_normals(mesh)
-    own_uv = mesh_uv(mesh, flip_v)
-    mode = uv_mode or ("own" if own_uv is not None else "ellipsoid")
+    file_uv = mesh_uv(mesh)
+    mode = uv_mode or ("own" if file_uv is not None else "ellipsoid")
     if mode not in ("own", "ellipsoid"):
         raise ValueError(f"uv mode must be 'own' or 'ellipsoid', not {mode!r}")
-    if own_uv is None and (mode == "own" or texture is not None):
+    if file_uv is None and (mode == "own" or texture is not None):
         raise MeshError(f"{source}: mesh has no UVs (use the ellipsoid parametrization, without a texture)")
     marks = None if landmarks is None else landmark_array(landmarks)
+    if marks is not None and marks.shape[1] == 2 and file_uv is None:
+        raise LandmarkError(f"{source}: [u, v] landmarks need a mesh with UVs; give [x, y, z]")
+    detail = None
+    if texture is not None:
+        detail, detail_mask, info = load_detail(texture, size, flip_green, displacement)
+    orient = None
+    upright = mode == "own" and marks is not None and marks.shape[1] == 3  # the face upright in the maps
+    if file_uv is not None and (texture is not None or (marks is not None and marks.shape[1] == 2) or upright):
+        probe = None
+        if texture is not None:
+            probe = (normalmaps.resample_normals(detail, detail_mask, DETECTION_SIZE) if size >= DETECTION_SIZE
+                     else load_detail(texture, DETECTION_SIZE, flip_green, displacement)[:2])
+        orient = find_orientation(vertices, faces, normals, file_uv, *(probe or (None, None)),
+                                  marks_uv=marks if marks is not None and marks.shape[1] == 2 else None,
+                                  flip_u=flip_u, flip_v=flip_v,
+                                  texture_name=None if texture is None else Path(texture).name,
+                                  landmarks_name=landmarks_name, source=source,
+                                  upright_uv=surface_to_uv(mesh, file_uv, marks) if upright else None)
+        flip_u, flip_v = orient.flip_u, orient.flip_v
+    own_uv = None if file_uv is None else flip_uv(file_uv, bool(flip_u), bool(flip_v))
     if marks is not None and marks.shape[1] == 2:
-        if own_uv is None:
-            raise LandmarkError(f"{source}: [u, v] landmarks need a mesh with UVs; give [x, y, z]")
         marks_xyz = uv_to_surface(vertices, faces, own_uv, marks)
         if np.isnan(marks_xyz).any():
             missing = [n for n, p in zip(LANDMARK_NAMES, marks_xyz) if np.isnan(p).any()]
@@ -216,7 +239,9 @@ def mesh_maps(mesh, landmarks: Mapping[str, Any] | None, size: int, uv_mode: str
     else:
         marks_xyz = marks
         marks_uv_own = None
-    params: dict[str, Any] = {"uv": mode, "flip_v": bool(flip_v)}
+    params: dict[str, Any] = {"uv": mode, "flip_v": bool(flip_v), "flip_u": bool(flip_u)}
+    if orient is not None:
+        params["uv_orientation"] = orient.params()
     skip = None
     depth = None
     if mode == "own":
@@ -241,7 +266,7 @@ def mesh_maps(mesh, landmarks: Mapping[str, Any] | None, size: int, uv_mode: str
                       ellipsoid_axes=axes.tolist(), alignment_scale=sim.scale,
                       landmarks_xyz=np.asarray(marks_xyz, dtype=np.float64).tolist())
     attrs = [vertices, normals]
-    if texture is not None and mode == "ellipsoid":
+    if texture is not None:
         tu, tv = vertex_tangents(vertices, faces, own_uv)
         attrs += [own_uv, tu, tv]
     maps, mask = rasterize(map_uv, faces, np.concatenate(attrs, axis=1), size, depth, skip)
@@ -250,16 +275,10 @@ def mesh_maps(mesh, landmarks: Mapping[str, Any] | None, size: int, uv_mode: str
     positions, n_obj = maps[..., 0:3].astype(np.float64), unit_vectors(maps[..., 3:6].astype(np.float64))
     frame, texel = base_frame(positions, mask, n_obj)
     if texture is not None:
-        detail, detail_mask, info = load_detail(texture, size, flip_green, displacement)
         params.update(texture=Path(texture).name, **info)
-        if mode == "own":
-            normals_ts = np.where(mask[..., None], detail, np.float32(0.0))
-            mask = mask & detail_mask
-            normals_ts[~mask] = (0.0, 0.0, 1.0)
-        else:
-            n_obj, mask = _detail_to_object(detail, detail_mask, maps[..., 6:8], maps[..., 8:11], maps[..., 11:14],
-                                            n_obj, mask)
-            normals_ts = tangent_normals(frame, n_obj, mask)
+        n_obj, mask = _detail_to_object(detail, detail_mask, maps[..., 6:8], maps[..., 8:11], maps[..., 11:14],
+                                        n_obj, mask)
+        normals_ts = tangent_normals(frame, n_obj, mask)
     else:
         normals_ts = tangent_normals(frame, n_obj, mask)
     positions = positions.astype(np.float32)
@@ -293,8 +312,8 @@ def _detail_to_object(detail, detail_mask, own_uv, tu, tv, n_obj, mask):
 
 def load_face(source: str | os.PathLike, landmarks: str | os.PathLike | Mapping[str, Any] | None = None,
               size: int | None = 1024, flip_green: bool = False, texture: str | os.PathLike | None = None, *,
-              uv: str | None = None, flip_v: bool = False, displacement: float | None = None,
-              photo: bool = False) -> FaceMaps:
+              uv: str | None = None, flip_v: bool | None = None, displacement: float | None = None,
+              photo: bool = False, flip_u: bool | None = None) -> FaceMaps:
     """Any FACE argument (SPEC §12) as `FaceMaps` — the one function the app uses for faces.
 
     `source` is a face-maps `.h5` file (resampled if `size` differs), a mesh (OBJ, PLY, STL, OFF,
@@ -304,8 +323,9 @@ def load_face(source: str | os.PathLike, landmarks: str | os.PathLike | Mapping[
     `displacement` sets k). `landmarks` is a SPEC §12 JSON path or a {name: point} dict.
     `size` None keeps an image's or face-maps file's own size (meshes and photos: 1024).
     Mesh-only: `texture` (detail normal/displacement map in the mesh's UVs), `uv` "own" or
-    "ellipsoid", `flip_v`. Images: frame = identity, texel_size = 1, placement from the UV
-    landmarks, else the identity placement of the default template.
+    "ellipsoid", `flip_v` / `flip_u` (None: found from the texture and the [u, v] landmarks, see
+    `mesh_maps`; the result is in `params["uv_orientation"]`). Images: frame = identity,
+    texel_size = 1, placement from the UV landmarks, else the identity placement of the default template.
     Raises ValueError subclasses (`FaceMapsError`, `MeshError`, `LandmarkError`,
     `ImageFileError`) whose message names the file and the problem.
     """
@@ -314,7 +334,8 @@ def load_face(source: str | os.PathLike, landmarks: str | os.PathLike | Mapping[
         raise FaceMapsError(f"{path}: no such file")
     marks = _read_marks(landmarks)
     try:
-        return _load_face(path, marks, landmarks, size, flip_green, texture, uv, flip_v, displacement, photo)
+        return _load_face(path, marks, landmarks, size, flip_green, texture, uv, flip_v, displacement, photo,
+                          flip_u)
     except LandmarkError as exc:  # placing or aligning on the landmarks failed: name their file
         if landmarks is None:
             raise
@@ -326,7 +347,7 @@ def load_face(source: str | os.PathLike, landmarks: str | os.PathLike | Mapping[
 
 
 def _load_face(path: Path, marks, landmarks, size, flip_green, texture, uv, flip_v, displacement,
-               photo) -> FaceMaps:
+               photo, flip_u) -> FaceMaps:
     if displacement is not None and displacement <= 0:
         raise ValueError(f"displacement strength must be positive, not {displacement}")
     src = file_source(path)
@@ -337,7 +358,8 @@ def _load_face(path: Path, marks, landmarks, size, flip_green, texture, uv, flip
         return maps if size is None else resize_facemaps(maps, int(size))
     if path.suffix.lower() in MESH_SUFFIXES:
         maps = mesh_maps(load_mesh(path), marks, 1024 if size is None else int(size), uv, texture, flip_v,
-                         flip_green, displacement, source=path.name)
+                         flip_green, displacement, source=path.name, flip_u=flip_u,
+                         landmarks_name="the landmarks" if landmarks is None else _marks_name(landmarks))
         maps.source = src
         return maps
     kind = image_format(path)
