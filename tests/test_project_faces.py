@@ -30,8 +30,9 @@ def _document(face) -> dict:
 
 
 def test_options_of_a_face_reference():
-    assert face_load_options({"path": "f.png"}) == {"size": 1024, "photo": False, "flip_v": False,
-                                                    "flip_green": False}
+    assert face_load_options({"path": "f.png"}) == {"size": 1024, "photo": False, "flip_green": False}
+    assert face_load_options({"path": "h.glb", "flip_v": False, "flip_u": True}) == {
+        "size": 1024, "photo": False, "flip_green": False, "flip_v": False, "flip_u": True}
     ref = {"path": "head.glb", "landmarks": "l.json", "size": 256, "texture": "d.jpg", "displacement": 3,
            "uv": "own", "flip_v": True, "flip_green": True, "photo": False}
     assert face_load_options(ref) == {"size": 256, "photo": False, "texture": "d.jpg", "displacement": 3.0,
@@ -76,7 +77,7 @@ def test_face_options_round_trip_through_a_project_file(tmp_path):
 
 
 @pytest.mark.parametrize("key, value", [("texture", 3), ("displacement", -1.0), ("displacement", "2"),
-                                        ("uv", "sphere"), ("flip_v", "yes"), ("flip_green", 1),
+                                        ("uv", "sphere"), ("flip_v", "yes"), ("flip_u", 0), ("flip_green", 1),
                                         ("size", 0), ("size", 2.5), ("landmarks", ["a"]), ("photo", "no")])
 def test_a_face_option_of_the_wrong_kind_is_refused_naming_file_and_key(tmp_path, key, value):
     path = tmp_path / "bad.wrinkles"

@@ -437,6 +437,10 @@ class ExtractionPanel(QWidget):
         if strength is not None:
             ref["displacement"] = strength
         ref["size"] = face.size
+        if "uv_orientation" in face.params:  # as found on loading: the project re-opens the same way
+            ref["flip_v"] = bool(face.params["flip_v"])
+            if face.params.get("flip_u"):
+                ref["flip_u"] = True
         if not self.editor.missing:
             ref["landmarks"] = {n: [float(x) for x in p]
                                 for n, p in source_landmarks(face, self.editor.marks).items()}
@@ -477,6 +481,8 @@ class ExtractionPanel(QWidget):
         if not face.landmarks_uv:
             self._say("no landmarks: the template sits in its canonical frame — pick the eight landmarks "
                       "(Pick landmarks) to place it")
+        elif face.params.get("uv_orientation", {}).get("note"):
+            self._say(f"{Path(self.face_form.source.text().strip()).name}: {face.params['uv_orientation']['note']}")
 
     def _show_maps(self, face, frame: bool = False) -> None:
         """Show `face`'s maps in the 2D view and its mesh in 3D (None: the bare mesh being picked on);

@@ -1,6 +1,6 @@
 """Choosing a face file and how to read it (SPEC §12 FACE and its options), shared by the
 extraction dock and *File › Open face…*: source, kind, strength, size, the mesh options
-(detail texture, UV mode, flip v) and the landmarks file. `face_ref()` is the project's face
+(detail texture, UV mode, which way v runs) and the landmarks file. `face_ref()` is the project's face
 reference; `loader.face_load_options` turns it into `facemaps.load_face` keywords.
 """
 
@@ -12,7 +12,6 @@ from typing import Any
 
 from PySide6.QtCore import Signal
 from PySide6.QtWidgets import (
-    QCheckBox,
     QComboBox,
     QDialog,
     QDialogButtonBox,
@@ -77,8 +76,12 @@ class FaceSourceForm(QWidget):
             self.uv_mode.addItem(label, mode)
         self.uv_mode.setToolTip("The mesh's own UVs, or a parametrization over an ellipsoid fitted to the landmarks"
                                 " (needs 3D landmarks); auto: own UVs when the mesh has them")
-        self.flip_v = QCheckBox("flip v")
-        self.flip_v.setToolTip("The mesh's v runs the other way from its texture's rows (glTF read by trimesh)")
+        self.flip_v = QComboBox()
+        for label, flip in (("v: auto", None), ("v: as in file", False), ("v: flipped", True)):
+            self.flip_v.addItem(label, flip)
+        self.flip_v.setToolTip("Which way the mesh's v runs against its texture and [u, v] landmarks. Auto finds it "
+                               "(the texture against the mesh's curvature, the landmarks against a face); the "
+                               "other two set it (glTF read by trimesh often needs v flipped)")
         self.landmarks = QLineEdit()
         self.landmarks.setPlaceholderText("landmarks JSON ([u, v] for images, [x, y, z] or [u, v] for meshes)")
         kind = QHBoxLayout()
@@ -104,7 +107,7 @@ class FaceSourceForm(QWidget):
         for signal in (self.kind.currentIndexChanged, self.size.currentIndexChanged, self.uv_mode.currentIndexChanged):
             signal.connect(lambda _i: self._update())
         self.strength.valueChanged.connect(lambda _v: self.changed.emit())
-        self.flip_v.toggled.connect(lambda _on: self.changed.emit())
+        self.flip_v.currentIndexChanged.connect(lambda _i: self.changed.emit())
         self.source.textChanged.connect(self._guess_kind)
         self._update()
 
@@ -128,8 +131,8 @@ class FaceSourceForm(QWidget):
                 ref["texture"] = texture
             if self.uv_mode.currentData() is not None:
                 ref["uv"] = self.uv_mode.currentData()
-            if self.flip_v.isChecked():
-                ref["flip_v"] = True
+            if self.flip_v.currentData() is not None:
+                ref["flip_v"] = bool(self.flip_v.currentData())
         return ref
 
     def texture_strength(self) -> float | None:

@@ -92,10 +92,11 @@ def _demo_stats(size: int, say: Callable[[float, str], None]):
 
 def face_load_options(face_ref: dict[str, Any], source: str = "face") -> dict[str, Any]:
     """`facemaps.load_face` keywords of a face reference `{"path", "landmarks", "size", "photo",
-    "texture", "displacement", "uv", "flip_v", "flip_green", "placement"}` (all but "path"
-    optional; the options of SPEC §12 `--size`, `--photo`, `--texture`, `--displacement`, `--uv`,
-    `--flip-v`, `--flip-green`; "landmarks" a file or `{name: point}` in the source's coordinates,
-    "placement" a template placement dict that replaces the one made from the landmarks).
+    "texture", "displacement", "uv", "flip_v", "flip_u", "flip_green", "placement"}` (all but
+    "path" optional; the options of SPEC §12 `--size`, `--photo`, `--texture`, `--displacement`,
+    `--uv`, `--flip-v`, `--flip-u`, `--flip-green`; "flip_v" / "flip_u" absent: found by the
+    engine; "landmarks" a file or `{name: point}` in the source's coordinates, "placement" a
+    template placement dict that replaces the one made from the landmarks).
 
     Raises ValueError naming `source` and the key for a value of the wrong kind, so a hand-edited
     project fails with one clear message rather than deep in the loader.
@@ -125,7 +126,7 @@ def face_load_options(face_ref: dict[str, Any], source: str = "face") -> dict[st
         raise bad("displacement", "a positive strength in pixels")
     if face_ref.get("uv") is not None and face_ref["uv"] not in ("own", "ellipsoid"):
         raise bad("uv", '"own" or "ellipsoid"')
-    for key in ("photo", "flip_v", "flip_green"):
+    for key in ("photo", "flip_v", "flip_u", "flip_green"):
         if face_ref.get(key) is not None and not isinstance(face_ref[key], bool):
             raise bad(key, "true or false")
     options: dict[str, Any] = {"size": size or DEMO_SIZE, "photo": bool(face_ref.get("photo"))}
@@ -135,8 +136,10 @@ def face_load_options(face_ref: dict[str, Any], source: str = "face") -> dict[st
         options["displacement"] = float(strength)
     if face_ref.get("uv") is not None:
         options["uv"] = face_ref["uv"]
-    for key in ("flip_v", "flip_green"):
-        options[key] = bool(face_ref.get(key))
+    options["flip_green"] = bool(face_ref.get("flip_green"))
+    for key in ("flip_v", "flip_u"):  # absent: found from the texture and the landmarks
+        if face_ref.get(key) is not None:
+            options[key] = face_ref[key]
     return options
 
 

@@ -233,8 +233,9 @@ class MainWindow(ProjectFiles, QMainWindow):
         if self.ready_after is None:
             self.ready_after = time.perf_counter() - self.started  # start-up: window to drawable
         took = time.perf_counter() - self.loads.started
+        note = assets.face.params.get("uv_orientation", {}).get("note")
         self.statusBar().showMessage(f"ready in {took:.1f} s — draw on the face with the pen "
-                                     "(or the left mouse button)", 8000)
+                                     "(or the left mouse button)" + (f" · {note}" if note else ""), 8000)
         if self.recovered:
             session.undo.resetClean()
             self.autosave()

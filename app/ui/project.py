@@ -1,7 +1,7 @@
 """Project files (`*.wrinkles`, JSON) and the crash-recovery file.
 
 A project names its face (`"demo"` or `{"path", "landmarks", "size", "photo", "texture",
-"displacement", "uv", "flip_v", "flip_green", "placement"}`, all but "path" optional: the
+"displacement", "uv", "flip_v", "flip_u", "flip_green", "placement"}`, all but "path" optional: the
 options of `facemaps.load_face` (landmarks a file or inline), kept as written; relative paths are
 relative to the project's folder; see `loader.face_load_options`) and statistics entry (`"demo"` or `STORE#NAME`), and
 holds the template placement, the stroke set (SPEC §12 format) and the session settings. Saves

@@ -127,13 +127,14 @@ def test_each_kind_of_source_loads_places_the_template_and_extracts(qtbot, windo
 @pytest.mark.parametrize("landmarks", [LPS_UV, LPS_XYZ], ids=["uv-landmarks", "xyz-landmarks"])
 def test_the_scan_mesh_with_its_landmarks_has_its_nose_in_a_nose_cell(qtbot, panel, errors, shared_data, landmarks):
     _set(panel, shared_data / "leeperrysmith" / "LeePerrySmith.glb", MESH, landmarks)
-    panel.flip_v.setChecked(True)  # trimesh reports glTF's v flipped
-    try:
-        assert panel.mesh_row.isVisible() or not panel.isVisible()
-        assert _run(qtbot, panel, panel.load), f"loading failed: {errors}"
-    finally:
-        panel.flip_v.setChecked(False)
+    assert panel.flip_v.currentData() is None, "which way v runs is found by default"
+    assert panel.mesh_row.isVisible() or not panel.isVisible()
+    assert _run(qtbot, panel, panel.load), f"loading failed: {errors}"
     face = panel.face
+    if landmarks == LPS_UV:  # trimesh reports glTF's v flipped: found from the [u, v] landmarks and said
+        assert face.params["flip_v"] is True
+        assert "v flipped" in panel.bar.message.text() and "LeePerrySmith.glb" in panel.bar.message.text()
+        assert panel.face_ref()["flip_v"] is True, "the project re-opens the face the way it was found"
     z = np.where(face.mask, face.positions[..., 2], -np.inf)  # the bust faces +z: the nose tip sticks out most
     r, c = np.unravel_index(np.argmax(z), z.shape)
     cell = uv_to_cell_coords(face.placement, np.array([[(c + 0.5) / SIZE, 1 - (r + 0.5) / SIZE]]))[0][0]
@@ -146,7 +147,7 @@ def test_the_scan_mesh_with_its_displacement_texture_extracts_its_wrinkles(qtbot
     folder = shared_data / "leeperrysmith"
     _set(panel, folder / "LeePerrySmith.glb", MESH, LPS_UV)
     panel.texture.setText(str(folder / "Infinite-Level_02_Disp_NoSmoothUV-4096.jpg"))
-    panel.flip_v.setChecked(True)
+    panel.flip_v.setCurrentIndex(panel.flip_v.findData(True))  # the override: what auto finds too
     try:
         assert panel.strength.isEnabled(), "a grey texture takes a strength"
         assert _run(qtbot, panel, panel.load), f"loading failed: {errors}"
@@ -158,7 +159,7 @@ def test_the_scan_mesh_with_its_displacement_texture_extracts_its_wrinkles(qtbot
         assert int(stats.lines.sum()) > 0
     finally:
         panel.texture.setText("")
-        panel.flip_v.setChecked(False)
+        panel.flip_v.setCurrentIndex(panel.flip_v.findData(None))
 
 
 def test_an_entry_extracted_from_a_photo_is_marked_approximate(qtbot, window, panel, errors, shared_data, tmp_path):

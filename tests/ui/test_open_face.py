@@ -54,7 +54,8 @@ def test_the_face_form_makes_project_face_references(qapp, example, tmp_path):
     form.source.setText(str(tmp_path / "bust.glb"))
     assert form.kind.currentText() == MESH, "a mesh is told by its suffix"
     form.texture.setText(str(example[2]))
-    form.flip_v.setChecked(True)
+    assert "flip_v" not in form.face_ref(), "auto: the engine finds which way v runs"
+    form.flip_v.setCurrentIndex(form.flip_v.findData(True))
     form.uv_mode.setCurrentIndex(form.uv_mode.findData("own"))
     form.strength.setValue(3.0)
     form.size.setCurrentIndex(form.size.findData(512))
