@@ -45,7 +45,7 @@ from app.engine.facemaps import (
     surface_landmarks,
 )
 from app.engine.frames import base_frame, tangent_normals, unit_vectors
-from app.engine.imagefiles import image_format, image_size, read_exr_header, read_image
+from app.engine.imagefiles import ImageFileError, image_format, image_size, read_exr_header, read_image
 from app.engine.landmarks import LANDMARK_NAMES, LandmarkError, read_landmarks, validate_landmarks
 from app.engine.meshes import (
     MESH_SUFFIXES,
@@ -69,11 +69,26 @@ PHOTO_SIGMA_AT_1024 = 32.0
 """σ of G_big of the photo height proxy, px at N = 1024."""
 PHOTO_STRENGTH_AT_1024 = 8.0
 """Default k of the photo height proxy: px of height per unit of intensity, at N = 1024."""
+MIN_IMAGE_PX = 16
+"""Images smaller than this on either side are refused: no face fits in them."""
 
 
 # ----------------------------------------------------------------------------------------
 # Detail textures and photos
 # ----------------------------------------------------------------------------------------
+
+
+def check_image(path: str | os.PathLike, what: str) -> tuple[int, int]:
+    """(width, height) of an image file that can hold a face: PNG, JPEG or EXR, within the pixel
+    limit, at least `MIN_IMAGE_PX` a side; else `ImageFileError` naming the file and `what` it
+    was to be (e.g. "normal map")."""
+    if image_format(path) == "other":
+        raise ImageFileError(path, f"not a PNG, JPEG or EXR image (for the {what})")
+    width, height = image_size(path)
+    if min(width, height) < MIN_IMAGE_PX:
+        raise ImageFileError(path, f"image is {width}×{height} pixels; a {what} needs at least "
+                                   f"{MIN_IMAGE_PX}×{MIN_IMAGE_PX}")
+    return width, height
 
 
 def is_grey_image(path: str | os.PathLike) -> bool:
@@ -90,7 +105,8 @@ def is_grey_image(path: str | os.PathLike) -> bool:
 def guess_image_kind(path: str | os.PathLike) -> str:
     """What an image file most likely holds, from a small preview: "displacement" (one grey
     channel), "normal-map" (colours clustered around (0.5, 0.5, 1): mostly blue-violet) or
-    "photo". A guess to preset a choice the user can change, never a refusal."""
+    "photo". A guess to preset a choice the user can change, not a judgement of the file; a
+    file that is not a readable image (or over the pixel limit) raises `ImageFileError`."""
     if is_grey_image(path):
         return "displacement"
     if image_format(path) == "exr":
@@ -115,6 +131,7 @@ def load_detail(path: str | os.PathLike, size: int, flip_green: bool = False,
     is `displacement` px of the size-N map (default 4 px at 1024); a colour image is a
     tangent-space normal map.
     """
+    check_image(path, "detail texture")
     if displacement is not None or is_grey_image(path):
         strength = conventions.scale_px(DISPLACEMENT_STRENGTH_AT_1024, size) if displacement is None else displacement
         height = normalmaps.load_height_map(path, size=size)
@@ -156,6 +173,9 @@ def photo_maps(path: str | os.PathLike, landmarks_uv: Mapping[str, Any] | None, 
     `landmarks_uv` are in the photo's own [u, v].
     """
     values = read_image(path)
+    if normalmaps.normal_like_fraction(values) >= 0.9:
+        raise ImageFileError(path, "looks like a tangent-space normal map (its texels decode to unit vectors facing "
+                                   "out), not a photo: read it as a normal map")
     grey = values if values.ndim == 2 else values[..., :3] @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
     h_px, w_px = grey.shape
     side = max(h_px, w_px)
@@ -368,6 +388,7 @@ def _load_face(path: Path, marks, landmarks, size, flip_green, texture, uv, flip
         raise FaceMapsError(f"{path}: not a PNG, JPEG or EXR image, a mesh ({meshes}) or a face-maps file")
     if marks is not None and landmark_array(marks).shape[1] != 2:
         raise LandmarkError(f"{_marks_name(landmarks)}: landmarks of an image must be [u, v] pairs")
+    check_image(path, "photo" if photo else "displacement map" if displacement is not None else "normal map")
     if photo:
         maps = photo_maps(path, marks, 1024 if size is None else int(size), displacement)
     elif displacement is not None:

@@ -43,6 +43,18 @@ MIN_LENGTH = 0.01
 DIRECT_TOLERANCE = 0.01
 """Slack on the [−1, 1] range of EXR components (half-float rounding of unit vectors)."""
 
+UNIT_TOLERANCE = 0.25
+FACING_Z = 0.25
+MIN_NORMAL_FRACTION = 0.5
+"""A normal-map file is refused when fewer than this fraction of its texels (inside its mask)
+decode to vectors of length 1 ± `UNIT_TOLERANCE` facing out (z > `FACING_Z`): real maps, JPEG
+ones included, have all of them (Lee Perry-Smith's: 100 %); an albedo, a photo or a grey image
+in RGB have a few percent (its albedo: 1 %)."""
+COLOUR_TOLERANCE = 0.08
+MAX_COLOURED_FRACTION = 0.2
+"""A height-map file is refused when more than this fraction of its pixels have channels
+further apart than `COLOUR_TOLERANCE`: a colour image, not a grey height saved as RGB."""
+
 MASK_TEXT_KEY = "normal:mask"
 MASK_EXR_ATTRIBUTE = "normalMask"
 """Where a written normal map keeps its mask (a PNG text chunk, an EXR string attribute)."""
@@ -132,7 +144,9 @@ def load_normal_map(path: str | os.PathLike, size: int | None = None, flip_green
     """Read a normal-map image (PNG/JPEG/EXR) → (normals, mask), resampled to `size`.
 
     `encoding` defaults to "direct" for EXR and "unorm" otherwise (see the module notes). The
-    mask is the one stored in the file when it has one, else black (or transparent) texels.
+    mask is the one stored in the file when it has one, else black (or transparent) texels. A
+    file most of whose texels are not unit vectors facing out (`normal_like_fraction` below
+    `MIN_NORMAL_FRACTION`: an albedo, a photo) is refused.
     Shrinking averages areas, growing interpolates linearly (see `resample`). Only valid
     texels contribute; a resampled texel is valid when at least half of its footprint is,
     and is renormalized.
@@ -141,9 +155,15 @@ def load_normal_map(path: str | os.PathLike, size: int | None = None, flip_green
     values = read_image(path)
     if encoding is None:
         encoding = "direct" if fmt == "exr" else "unorm"
+    stored = stored_mask(path, values.shape[:2])
+    if _checkable(values, encoding) and (stored is None or stored.any()):  # else decoding says what is wrong
+        fraction = normal_like_fraction(values, encoding, stored)
+        if fraction < MIN_NORMAL_FRACTION:  # (False for NaN: an all-black map is refused below)
+            raise ImageFileError(path, f"not a tangent-space normal map: {fraction:.0%} of its texels decode to unit "
+                                       "vectors facing out (+z), not most (a colour texture or a photo? a grey "
+                                       "height map is read as a displacement map)")
     normals, mask = decode_normal_map(values, flip_green=flip_green, source=str(path),
                                       encoding=encoding)
-    stored = stored_mask(path, normals.shape[:2])
     if stored is not None:
         mask = mask & stored
         if not mask.any():
@@ -152,6 +172,53 @@ def load_normal_map(path: str | os.PathLike, size: int | None = None, flip_green
     if size is None or int(size) == normals.shape[0]:
         return normals, mask
     return resample_normals(normals, mask, _check_size(size))
+
+
+def _checkable(values: np.ndarray, encoding: str) -> bool:
+    """Whether an image is finite RGB(A) within its encoding's range (what `decode_normal_map` checks)."""
+    if values.ndim != 3 or values.shape[2] < 3:
+        return False
+    rgb = values[..., :3]
+    if not np.isfinite(rgb).all():
+        return False
+    low, high = (0.0, 1.0) if encoding == "unorm" else (-1.0 - DIRECT_TOLERANCE, 1.0 + DIRECT_TOLERANCE)
+    return bool(rgb.min() >= low and rgb.max() <= high)
+
+
+def _sample(values: np.ndarray, limit: int = 1 << 20) -> tuple[np.ndarray, tuple[slice, slice]]:
+    """Every k-th row and column of an image, k chosen so that at most about `limit` texels remain."""
+    step = max(1, int(math.ceil(math.sqrt(values.shape[0] * values.shape[1] / limit))))
+    window = (slice(None, None, step), slice(None, None, step))
+    return values[window], window
+
+
+def normal_like_fraction(values: np.ndarray, encoding: str = "unorm", mask: np.ndarray | None = None) -> float:
+    """The fraction of an image's texels (inside `mask`; else those not black) that decode to
+    vectors of length 1 ± `UNIT_TOLERANCE` facing out (z > `FACING_Z`): about 1 for a normal
+    map, a few percent for a colour texture or a photo; 0 for fewer than three channels, NaN
+    when no texel is inside (nothing to judge)."""
+    a = np.asarray(values)
+    if a.ndim != 3 or a.shape[2] < 3:
+        return 0.0
+    sample, window = _sample(a[..., :3])
+    sample = sample.astype(np.float32)
+    vectors = 2.0 * sample - 1.0 if encoding == "unorm" else sample
+    inside = np.any(sample != 0.0, axis=-1) if mask is None else np.asarray(mask, dtype=bool)[window]
+    if not inside.any():
+        return float("nan")
+    length = np.linalg.norm(vectors[inside], axis=-1)
+    good = (np.abs(length - 1.0) <= UNIT_TOLERANCE) & (vectors[inside][:, 2] > FACING_Z)
+    return float(good.mean())
+
+
+def coloured_fraction(values: np.ndarray) -> float:
+    """The fraction of an image's pixels whose R, G, B lie further apart than `COLOUR_TOLERANCE`
+    (0 for a grey image, however it is stored)."""
+    a = np.asarray(values)
+    if a.ndim != 3 or a.shape[2] < 3:
+        return 0.0
+    sample, _ = _sample(a[..., :3])
+    return float(((sample.max(axis=-1) - sample.min(axis=-1)) > COLOUR_TOLERANCE).mean())
 
 
 def mask_to_text(mask: np.ndarray) -> str:
@@ -211,11 +278,20 @@ def resample_normals(normals: np.ndarray, mask: np.ndarray, size: int) -> tuple[
 def load_height_map(path: str | os.PathLike, size: int | None = None) -> np.ndarray:
     """Read a height/displacement image → `(N, N)` float32 in grey units, resampled to `size`.
 
-    Integer images give [0, 1]; EXR values are kept as stored. Colour images are turned into
+    Integer images give [0, 1]; EXR values are kept as stored. RGB images are turned into
     grey by the plain mean of R, G, B (height maps saved as RGB repeat the value in each
-    channel; perceptual luminance weights have no meaning for heights); alpha is ignored.
+    channel; perceptual luminance weights have no meaning for heights); alpha is ignored. A
+    colour image (`coloured_fraction` above `MAX_COLOURED_FRACTION`) or a normal map is refused.
     """
     values = read_image(path)
+    if values.ndim == 3 and values.shape[2] >= 3:
+        if normal_like_fraction(values) >= 0.9:
+            raise ImageFileError(path, "looks like a tangent-space normal map (its texels decode to unit vectors "
+                                       "facing out), not a grey height map: read it as a normal map")
+        coloured = coloured_fraction(values)
+        if coloured > MAX_COLOURED_FRACTION:
+            raise ImageFileError(path, f"a colour image ({coloured:.0%} of its pixels coloured), not a grey "
+                                       "height map")
     if values.ndim == 3:
         values = values[..., 0] if values.shape[2] < 3 else values[..., :3].mean(axis=-1)
     if values.shape[0] != values.shape[1]:

@@ -76,6 +76,7 @@ class ExtractionPanel(QWidget):
         self.open_face: Callable[[dict], bool] | None = None  # the window's: draw on a face reference
         self.face_form = FaceSourceForm(size=conventions.DEFAULT_SIZE)
         f = self.face_form
+        f.problem.connect(lambda message: self.error.emit("Extraction", message))
         self.source, self.kind, self.strength, self.size = f.source, f.kind, f.strength, f.size
         self.landmarks, self.texture, self.uv_mode, self.flip_v, self.mesh_row = (
             f.landmarks, f.texture, f.uv_mode, f.flip_v, f.mesh_row)

@@ -50,9 +50,11 @@ def path_row(edit: QLineEdit, browse: Callable[[], None]) -> QHBoxLayout:
 
 
 class FaceSourceForm(QWidget):
-    """The fields of one face source; `changed` when any of them changes."""
+    """The fields of one face source; `changed` when any of them changes, `problem(message)` when
+    a chosen file cannot be read (one line naming it)."""
 
     changed = Signal()
+    problem = Signal(str)
 
     def __init__(self, size: int = conventions.DEFAULT_SIZE, sizes: tuple[int, ...] = SIZES, parent: QWidget | None = None) -> None:
         super().__init__(parent)
@@ -156,7 +158,12 @@ class FaceSourceForm(QWidget):
         if path.suffix.lower() in MESH_SUFFIXES:
             self.kind.setCurrentText(MESH)
         elif path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
-            self.kind.setCurrentText(IMAGE_KINDS[guess_image_kind(path)])
+            try:
+                kind = guess_image_kind(path)
+            except (ValueError, OSError) as exc:  # not an image, over the pixel limit, unreadable
+                self.problem.emit(str(exc))
+                return
+            self.kind.setCurrentText(IMAGE_KINDS[kind])
 
     def _browse_source(self) -> None:
         path, _ = QFileDialog.getOpenFileName(self, "Face", "", FACE_FILTER)
@@ -192,6 +199,7 @@ class OpenFaceDialog(QDialog):
         layout.addWidget(self.message)
         layout.addWidget(buttons)
         self.form.changed.connect(self.message.clear)
+        self.form.problem.connect(self.message.setText)
         self.resize(640, 200)
         self.ref: dict[str, Any] | None = None
 

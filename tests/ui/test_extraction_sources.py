@@ -189,3 +189,14 @@ def test_a_landmarks_file_missing_a_name_gives_one_error_naming_it_and_keeps_the
     assert panel.face is before, "the face loaded before stays"
     assert "failed" in panel.bar.message.text()
     assert panel.extract_button.isEnabled(), "the kept face can still be extracted"
+
+
+def test_a_text_file_named_png_is_one_dialog(qtbot, panel, errors, tmp_path):
+    text = tmp_path / "notes.png"
+    text.write_text("not an image\n")
+    _set(panel, text, NORMAL_MAP, None)  # the source first: the kind guess reads it
+    assert errors and errors[-1][0] == "Extraction" and errors[-1][1].startswith(str(text))
+    count = len(errors)
+    assert not _run(qtbot, panel, panel.load)
+    assert len(errors) == count + 1 and "not a PNG, JPEG or EXR image" in errors[-1][1]
+    panel.source.setText("")

@@ -173,3 +173,24 @@ def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(secon
     assert window.save_to(path)
     doc, _ = read_project(path)
     assert isinstance(doc["face"]["landmarks"], dict) and "placement" in doc["face"]
+
+
+def test_a_bad_image_chosen_in_the_face_form_is_one_message_not_a_traceback(qapp, example, tmp_path):
+    from app.engine import imagefiles
+
+    text = tmp_path / "notes.png"
+    text.write_text("not an image\n")
+    dialog = OpenFaceDialog()
+    said: list[str] = []
+    dialog.form.problem.connect(said.append)
+    dialog.form.source.setText(str(text))  # the kind guess reads the file: it must not raise in a slot
+    assert len(said) == 1 and said[0].startswith(str(text)) and "\n" not in said[0]
+    assert dialog.message.text() == said[0]
+    limit = imagefiles.max_pixels()
+    imagefiles.set_max_pixels(16 * 16)  # the pixel limit, read from the header by the guess
+    try:
+        dialog.form.source.setText(str(example[0]))
+    finally:
+        imagefiles.set_max_pixels(limit)
+    assert len(said) == 2 and "more than the limit" in said[1] and str(example[0]) in said[1]
+    dialog.close()
