@@ -4,6 +4,7 @@ keeps the statistics, importing a stroke set onto it, and never dropping unsaved
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -194,3 +195,19 @@ def test_a_bad_image_chosen_in_the_face_form_is_one_message_not_a_traceback(qapp
         imagefiles.set_max_pixels(limit)
     assert len(said) == 2 and "more than the limit" in said[1] and str(example[0]) in said[1]
     dialog.close()
+
+
+@pytest.mark.realdata
+def test_opening_the_lps_glb_says_which_way_its_uvs_were_read(second, shared_data):
+    window = second
+    window.confirm_close = False
+    lps = shared_data / "leeperrysmith"
+    marks = Path(__file__).resolve().parents[1] / "data" / "leeperrysmith_uv_landmarks.json"
+    old = window.session
+    assert window.open_face({"path": str(lps / "LeePerrySmith.glb"), "landmarks": str(marks), "size": 256})
+    for _ in range(900):
+        settle(50)
+        if window.session is not old:
+            break
+    assert window.session is not old and window.session.face.params["flip_v"] is True
+    assert "read the mesh's UVs with v flipped" in window.statusBar().currentMessage()
