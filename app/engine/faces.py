@@ -232,22 +232,25 @@ def mesh_maps(mesh, landmarks: Mapping[str, Any] | None, size: int, uv_mode: str
     marks = None if landmarks is None else landmark_array(landmarks)
     if marks is not None and marks.shape[1] == 2 and file_uv is None:
         raise LandmarkError(f"{source}: [u, v] landmarks need a mesh with UVs; give [x, y, z]")
-    detail = None
+    detail = detail_mask = None
+    info: dict[str, Any] = {}
     if texture is not None:
         detail, detail_mask, info = load_detail(texture, size, flip_green, displacement)
     orient = None
     upright = mode == "own" and marks is not None and marks.shape[1] == 3  # the face upright in the maps
     if file_uv is not None and (texture is not None or (marks is not None and marks.shape[1] == 2) or upright):
-        probe = None
-        if texture is not None:
-            probe = (normalmaps.resample_normals(detail, detail_mask, DETECTION_SIZE) if size >= DETECTION_SIZE
-                     else load_detail(texture, DETECTION_SIZE, flip_green, displacement)[:2])
-        orient = find_orientation(vertices, faces, normals, file_uv, *(probe or (None, None)),
+        probe = probe_mask = None
+        if texture is not None and detail is not None and detail_mask is not None:
+            probe, probe_mask = (normalmaps.resample_normals(detail, detail_mask, DETECTION_SIZE)
+                                 if size >= DETECTION_SIZE
+                                 else load_detail(texture, DETECTION_SIZE, flip_green, displacement)[:2])
+        orient = find_orientation(vertices, faces, normals, file_uv, probe, probe_mask,
                                   marks_uv=marks if marks is not None and marks.shape[1] == 2 else None,
                                   flip_u=flip_u, flip_v=flip_v,
-                                  texture_name=None if texture is None else Path(texture).name,
+                                  texture_name="the texture" if texture is None else Path(texture).name,
                                   landmarks_name=landmarks_name, source=source,
-                                  upright_uv=surface_to_uv(mesh, file_uv, marks) if upright else None)
+                                  upright_uv=surface_to_uv(mesh, file_uv, marks) if upright and marks is not None
+                                  else None)
         flip_u, flip_v = orient.flip_u, orient.flip_v
     own_uv = None if file_uv is None else flip_uv(file_uv, bool(flip_u), bool(flip_v))
     if marks is not None and marks.shape[1] == 2:

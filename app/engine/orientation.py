@@ -63,7 +63,7 @@ class UVOrientation:
     flip_v: bool
     found_u: str
     found_v: str
-    texture_scores: dict[str, float] | None = None
+    texture_scores: dict[str, float | None] | None = None
     landmark_residuals: dict[str, float | None] | None = None
     note: str | None = None
 
@@ -136,7 +136,7 @@ def detail_laplacian(detail: np.ndarray) -> np.ndarray:
 
 
 def texture_scores(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray, uv: np.ndarray,
-                   detail: np.ndarray, detail_mask: np.ndarray) -> dict[tuple[bool, bool], float]:
+                   detail: np.ndarray, detail_mask: np.ndarray | None = None) -> dict[tuple[bool, bool], float]:
     """Correlation of the detail's −∇²h with the mesh's band-passed mean curvature, for the
     texture seen through the UVs flipped each way (`ORIENTATIONS`); NaN where too little overlaps."""
     size = detail.shape[0]
@@ -145,6 +145,8 @@ def texture_scores(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray,
     inner = ndimage.binary_erosion(mask, iterations=3)
     mesh_signal = _band_pass(maps[..., 0].astype(np.float64), mask)
     signal = detail_laplacian(detail)
+    if detail_mask is None:
+        detail_mask = np.ones(detail.shape[:2], dtype=bool)
     out = {}
     for flip_u, flip_v in ORIENTATIONS:
         rows = slice(None, None, -1) if flip_v else slice(None)
@@ -179,10 +181,11 @@ def landmark_residuals(vertices: np.ndarray, faces: np.ndarray, normals: np.ndar
     return out
 
 
-def _texture_axis(scores, axis: int, fixed: tuple[bool, bool]) -> bool | None:
+def _texture_axis(scores: dict[tuple[bool, bool], float], axis: int,
+                  fixed: tuple[bool | None, bool | None]) -> bool | None:
     """Flip of `axis` (0 = u, 1 = v) the correlations decide, the other axis as in `fixed`
     or free (None); None when they do not."""
-    sides = {}
+    sides: dict[bool, float] = {}
     for o, s in scores.items():
         if fixed[1 - axis] is not None and o[1 - axis] != fixed[1 - axis]:
             continue
@@ -193,9 +196,10 @@ def _texture_axis(scores, axis: int, fixed: tuple[bool, bool]) -> bool | None:
     return sides[True] > sides[False]
 
 
-def _landmark_axis(residuals, axis: int, fixed: tuple[bool, bool]) -> bool | None:
+def _landmark_axis(residuals: dict[tuple[bool, bool], float], axis: int,
+                   fixed: tuple[bool | None, bool | None]) -> bool | None:
     """Flip of `axis` the landmark residuals decide (see `_texture_axis`); None when they do not."""
-    sides = {}
+    sides: dict[bool, float] = {}
     for o, r in residuals.items():
         if fixed[1 - axis] is not None and o[1 - axis] != fixed[1 - axis]:
             continue
