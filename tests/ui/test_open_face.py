@@ -4,6 +4,7 @@ keeps the statistics, importing a stroke set onto it, and never dropping unsaved
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -54,7 +55,8 @@ def test_the_face_form_makes_project_face_references(qapp, example, tmp_path):
     form.source.setText(str(tmp_path / "bust.glb"))
     assert form.kind.currentText() == MESH, "a mesh is told by its suffix"
     form.texture.setText(str(example[2]))
-    form.flip_v.setChecked(True)
+    assert "flip_v" not in form.face_ref(), "auto: the engine finds which way v runs"
+    form.flip_v.setCurrentIndex(form.flip_v.findData(True))
     form.uv_mode.setCurrentIndex(form.uv_mode.findData("own"))
     form.strength.setValue(3.0)
     form.size.setCurrentIndex(form.size.findData(512))
@@ -172,3 +174,40 @@ def test_draw_on_this_face_carries_the_landmarks_and_the_dragged_placement(secon
     assert window.save_to(path)
     doc, _ = read_project(path)
     assert isinstance(doc["face"]["landmarks"], dict) and "placement" in doc["face"]
+
+
+def test_a_bad_image_chosen_in_the_face_form_is_one_message_not_a_traceback(qapp, example, tmp_path):
+    from app.engine import imagefiles
+
+    text = tmp_path / "notes.png"
+    text.write_text("not an image\n")
+    dialog = OpenFaceDialog()
+    said: list[str] = []
+    dialog.form.problem.connect(said.append)
+    dialog.form.source.setText(str(text))  # the kind guess reads the file: it must not raise in a slot
+    assert len(said) == 1 and said[0].startswith(str(text)) and "\n" not in said[0]
+    assert dialog.message.text() == said[0]
+    limit = imagefiles.max_pixels()
+    imagefiles.set_max_pixels(16 * 16)  # the pixel limit, read from the header by the guess
+    try:
+        dialog.form.source.setText(str(example[0]))
+    finally:
+        imagefiles.set_max_pixels(limit)
+    assert len(said) == 2 and "more than the limit" in said[1] and str(example[0]) in said[1]
+    dialog.close()
+
+
+@pytest.mark.realdata
+def test_opening_the_lps_glb_says_which_way_its_uvs_were_read(second, shared_data):
+    window = second
+    window.confirm_close = False
+    lps = shared_data / "leeperrysmith"
+    marks = Path(__file__).resolve().parents[1] / "data" / "leeperrysmith_uv_landmarks.json"
+    old = window.session
+    assert window.open_face({"path": str(lps / "LeePerrySmith.glb"), "landmarks": str(marks), "size": 256})
+    for _ in range(900):
+        settle(50)
+        if window.session is not old:
+            break
+    assert window.session is not old and window.session.face.params["flip_v"] is True
+    assert "read the mesh's UVs with v flipped" in window.statusBar().currentMessage()
